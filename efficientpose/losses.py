@@ -1,0 +1,449 @@
+"""Training losses of EfficientPose / ePose as serializable Keras losses.
+
+Three losses, one per training output of the model:
+
+* ``FocalLoss`` for ``classification`` (sigmoid scores, RetinaNet focal loss),
+* ``SmoothL1Loss`` for ``regression`` (2D box deltas),
+* ``TransformationLoss`` for ``transformation`` (rotation, optional scale,
+  translation): ADD on asymmetric and ADD-S on symmetric objects, computed on
+  the prior points of each class (cube corners or mesh samples) in dataset
+  units (mm for Linemod).
+
+Every loss returns one scalar per batch, normalised the way the original
+(keras-retinanet / EfficientPose) does: the focal and smooth L1 sums are
+divided by the number of positive anchors in the batch (at least 1), the
+transformation loss is the mean over positive anchors (0 when there are none).
+Sample weights are therefore not meaningful for these losses.
+
+Target layouts (``y_true``) are fixed by the anchor-target contract; the
+column positions live in the small ``_*_layout`` helpers below, not in the
+loss bodies.
+
+Differences from the originals (see REFERENCE.md, "Known defects"):
+
+* the points are never zero padded: ``model_points`` has one fixed number of
+  points per class, chosen by the caller;
+* with ``scale_subnet=True`` the predicted scale is ``y_pred[..., 3:6]`` and the
+  target points use the instance's true scale ``y_true[..., 3:6]``, so the
+  scale is supervised by the instance's own size, not by the class prior;
+* ADD-S is the metric's definition: the mean over *target* points of the
+  distance to the nearest *predicted* point. The ePose/EfficientPose code
+  averages over predicted points instead, which a learned scale can drive to
+  0 by shrinking the whole prediction onto one target point.
+"""
+
+from __future__ import annotations
+
+import math
+
+import keras
+import numpy as np
+import tensorflow as tf
+
+# Loss weights of the original training script, by output name.
+DEFAULT_LOSS_WEIGHTS = {"classification": 1.0, "regression": 1.0, "transformation": 0.02}
+
+# The original EfficientPose train.py calls its focal loss with gamma = 1.5
+# (keras-retinanet's default is 2.0, which FocalLoss uses by default).
+ORIGINAL_FOCAL_GAMMA = 1.5
+
+SYMMETRIC_LOSSES = ("add_s", "add_s_volume")
+
+# Anchor states in the last column of every target.
+_IGNORE, _BACKGROUND, _POSITIVE = -1.0, 0.0, 1.0
+
+# Below this squared angle (rad^2) Rodrigues' coefficients use their Taylor series.
+_SMALL_ANGLE_SQUARED = 1e-6
+
+
+def _anchor_state(y_true):
+    """The anchor state (B, A) of a target: -1 ignore, 0 background, 1 positive."""
+    return tf.round(y_true[..., -1])
+
+
+def _safe_sqrt(x):
+    """sqrt(x) for x >= 0 with a zero (not NaN) gradient at x = 0."""
+    positive = x > 0.0
+    return tf.where(positive, tf.sqrt(tf.where(positive, x, tf.ones_like(x))), tf.zeros_like(x))
+
+
+def axis_angle_to_matrix(axis_angle):
+    """Rotation matrices from axis-angle vectors (Rodrigues' formula).
+
+    ``R = I + a K + b K^2`` with ``K`` the cross-product matrix of the
+    axis-angle vector ``v`` (not normalised), ``theta = |v|``,
+    ``a = sin(theta) / theta`` and ``b = (1 - cos(theta)) / theta^2``. Near
+    ``theta = 0`` both coefficients switch to their Taylor series, so values
+    and gradients stay finite at the zero rotation.
+
+    Args:
+        axis_angle: float tensor (..., 3). Rotation vector in radians
+            (axis times angle).
+
+    Returns:
+        Float tensor (..., 3, 3), rotating column vectors: ``x' = R x``.
+    """
+    v = tf.convert_to_tensor(axis_angle)
+    theta_sq = tf.reduce_sum(tf.square(v), axis=-1)
+    small = theta_sq < _SMALL_ANGLE_SQUARED
+    safe_sq = tf.where(small, tf.ones_like(theta_sq), theta_sq)
+    theta = tf.sqrt(safe_sq)
+    a = tf.where(small, 1.0 - theta_sq / 6.0, tf.sin(theta) / theta)
+    b = tf.where(small, 0.5 - theta_sq / 24.0, (1.0 - tf.cos(theta)) / safe_sq)
+
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    zero = tf.zeros_like(x)
+    k = tf.stack([zero, -z, y, z, zero, -x, -y, x, zero], axis=-1)
+    k = tf.reshape(k, tf.concat([tf.shape(v)[:-1], [3, 3]], axis=0))
+    eye = tf.eye(3, dtype=v.dtype)
+    return eye + a[..., None, None] * k + b[..., None, None] * tf.matmul(k, k)
+
+
+def transform_points(points, axis_angle, translation, scale=None):
+    """Scales, rotates and translates point sets: ``R (points * scale) + t``.
+
+    Args:
+        points: float tensor (N, P, 3). Points in the object frame (mm).
+        axis_angle: float tensor (N, 3). Rotation vectors, radians.
+        translation: float tensor (N, 3). Translations (mm).
+        scale: float tensor (N, 3) or None. Per-axis scale of the points
+            (unitless); None means 1.
+
+    Returns:
+        Float tensor (N, P, 3): the transformed points (mm).
+    """
+    if scale is not None:
+        points = points * scale[:, None, :]
+    rotation = axis_angle_to_matrix(axis_angle)
+    return tf.einsum("nij,npj->npi", rotation, points) + translation[:, None, :]
+
+
+def add_distance(points_pred, points_true):
+    """ADD: mean distance between corresponding points.
+
+    Args:
+        points_pred: float tensor (N, P, 3). Points under the predicted pose (mm).
+        points_true: float tensor (N, P, 3). The same points under the true pose (mm).
+
+    Returns:
+        Float tensor (N,): mean point distance per instance (mm).
+    """
+    return tf.reduce_mean(_safe_sqrt(tf.reduce_sum(tf.square(points_pred - points_true), axis=-1)), axis=-1)
+
+
+def add_s_distance(points_pred, points_true):
+    """ADD-S: mean over true points of the distance to the nearest predicted point.
+
+    Memory is O(N * P^2): fine for cube corners and a few hundred mesh points.
+
+    Args:
+        points_pred: float tensor (N, P, 3). Points under the predicted pose (mm).
+        points_true: float tensor (N, P, 3). Points under the true pose (mm).
+
+    Returns:
+        Float tensor (N,): mean nearest-point distance per instance (mm).
+    """
+    # (N, P_true, P_pred) squared distances; the min of squares, then one sqrt.
+    diff = points_true[:, :, None, :] - points_pred[:, None, :, :]
+    nearest_sq = tf.reduce_min(tf.reduce_sum(tf.square(diff), axis=-1), axis=-1)
+    return tf.reduce_mean(_safe_sqrt(nearest_sq), axis=-1)
+
+
+def extent_log_error(scale_pred, scale_true, floor=1e-6):
+    """Mean per-axis |log(predicted scale / true scale)| (unitless).
+
+    Args:
+        scale_pred: float tensor (N, 3). Predicted per-axis scale; values below
+            ``floor`` are clamped to it (a linear scale head may go negative).
+        scale_true: float tensor (N, 3). True per-axis scale (> 0).
+        floor: float. Smallest scale used in the logarithm.
+
+    Returns:
+        Float tensor (N,).
+    """
+    ratio = tf.maximum(scale_pred, floor) / tf.maximum(scale_true, floor)
+    return tf.reduce_mean(tf.abs(tf.math.log(ratio)), axis=-1)
+
+
+@keras.saving.register_keras_serializable(package="efficientpose")
+class FocalLoss(keras.losses.Loss):
+    """Focal loss of the classification output (Lin et al. 2017, RetinaNet).
+
+    Per non-ignored anchor and class: ``w * BCE(label, score)`` with
+    ``w = alpha * (1 - p)^gamma`` for positive labels (label > cutoff) and
+    ``(1 - alpha) * p^gamma`` for negative ones; summed over anchors and
+    classes and divided by the number of positive anchors (at least 1).
+
+    Args:
+        alpha: float. Weight of positive labels, in [0, 1].
+        gamma: float. Focusing exponent, >= 0. The original EfficientPose
+            trains with ``ORIGINAL_FOCAL_GAMMA`` (1.5).
+        cutoff: float. Labels above it count as positive.
+
+    Call:
+        y_true: (B, A, C + 1). One-hot labels, then the anchor state
+            (-1 ignore, 0 background, 1 positive).
+        y_pred: (B, A, C). Sigmoid scores in [0, 1].
+        Returns a scalar.
+    """
+
+    def __init__(self, alpha=0.25, gamma=2.0, cutoff=0.5, name="focal_loss", **kwargs):
+        super().__init__(name=name, **kwargs)
+        if not 0.0 <= float(alpha) <= 1.0:
+            raise ValueError(f"alpha ({alpha}) must lie in [0, 1].")
+        if float(gamma) < 0.0:
+            raise ValueError(f"gamma ({gamma}) must be >= 0.")
+        self.alpha = float(alpha)
+        self.gamma = float(gamma)
+        self.cutoff = float(cutoff)
+
+    def call(self, y_true, y_pred):
+        labels = y_true[..., :-1]
+        state = _anchor_state(y_true)
+        epsilon = keras.config.epsilon()
+        scores = tf.clip_by_value(y_pred, epsilon, 1.0 - epsilon)
+
+        is_label = labels > self.cutoff
+        alpha_factor = tf.where(is_label, self.alpha, 1.0 - self.alpha)
+        focal_weight = alpha_factor * tf.pow(tf.where(is_label, 1.0 - scores, scores), self.gamma)
+        bce = -(labels * tf.math.log(scores) + (1.0 - labels) * tf.math.log(1.0 - scores))
+        per_class = focal_weight * bce
+
+        keep = tf.not_equal(state, _IGNORE)[..., None]
+        total = tf.reduce_sum(tf.where(keep, per_class, tf.zeros_like(per_class)))
+        positives = tf.reduce_sum(tf.cast(tf.equal(state, _POSITIVE), total.dtype))
+        return total / tf.maximum(positives, 1.0)
+
+    def get_config(self):
+        config = super().get_config()
+        config.update(alpha=self.alpha, gamma=self.gamma, cutoff=self.cutoff)
+        return config
+
+
+@keras.saving.register_keras_serializable(package="efficientpose")
+class SmoothL1Loss(keras.losses.Loss):
+    """Smooth L1 (Huber-like) loss of the box regression output.
+
+    Per positive anchor and coordinate, with ``x = |pred - target|``:
+    ``0.5 * (sigma * x)^2`` if ``x < 1 / sigma^2``, else ``x - 0.5 / sigma^2``;
+    summed and divided by the number of positive anchors (at least 1).
+
+    Args:
+        sigma: float > 0. Where the loss turns from quadratic to linear
+            (at ``x = 1 / sigma^2``).
+
+    Call:
+        y_true: (B, A, 4 + 1). Box deltas (unitless, normalised), then the
+            anchor state.
+        y_pred: (B, A, 4). Predicted box deltas.
+        Returns a scalar.
+    """
+
+    def __init__(self, sigma=3.0, name="smooth_l1_loss", **kwargs):
+        super().__init__(name=name, **kwargs)
+        if float(sigma) <= 0.0:
+            raise ValueError(f"sigma ({sigma}) must be > 0.")
+        self.sigma = float(sigma)
+
+    def call(self, y_true, y_pred):
+        state = _anchor_state(y_true)
+        sigma_sq = self.sigma**2
+        diff = tf.abs(y_pred - y_true[..., :-1])
+        per_coord = tf.where(diff < 1.0 / sigma_sq, 0.5 * sigma_sq * tf.square(diff), diff - 0.5 / sigma_sq)
+
+        positive = tf.equal(state, _POSITIVE)
+        total = tf.reduce_sum(tf.where(positive[..., None], per_coord, tf.zeros_like(per_coord)))
+        positives = tf.reduce_sum(tf.cast(positive, total.dtype))
+        return total / tf.maximum(positives, 1.0)
+
+    def get_config(self):
+        config = super().get_config()
+        config.update(sigma=self.sigma)
+        return config
+
+
+def transformation_width(num_rotation_parameters=3, scale_subnet=False):
+    """Channels of the ``transformation`` output: rotation, [scale,] translation."""
+    return num_rotation_parameters + (3 if scale_subnet else 0) + 3
+
+
+@keras.saving.register_keras_serializable(package="efficientpose")
+class TransformationLoss(keras.losses.Loss):
+    """ADD / ADD-S point loss of the transformation output (EfficientPose, ePose).
+
+    For every positive anchor, with ``p`` the prior points of its class:
+
+    * predicted points ``R_pred (p * s_pred) + t_pred``,
+    * target points ``R_true (p * s_true) + t_true`` (the instance's own points:
+      ``s_true`` is its size relative to the prior; both scales are 1 when
+      ``scale_subnet`` is False),
+    * ADD (mean distance of corresponding points) for asymmetric instances,
+      ADD-S (mean over target points of the distance to the nearest predicted
+      point) for symmetric ones.
+
+    The loss is the mean over positive anchors, in the units of
+    ``model_points`` (mm), and 0 when the batch has no positive anchor.
+
+    ``symmetric_loss="add_s_volume"`` adds, on symmetric instances only,
+    ``volume_weight * r_true * mean_k |log(s_pred_k / s_true_k)|``, where
+    ``r_true`` is the mean distance (mm) of the instance's true points from
+    the object origin. ADD-S alone rewards shrinking the predicted points when
+    the rotation is off (a smaller point set sits nearer to all target points),
+    which collapses the volume (ePose paper). The term is per axis, not on the
+    log volume, so one axis cannot collapse while another grows; it is scaled
+    by ``r_true`` to be in mm like ADD-S, so one weight fits every dataset.
+    ADD-S can gain at most about ``r_true`` mm per unit of log scale from
+    shrinking, so ``volume_weight`` of 1 or more keeps the true size a
+    minimum in typical cases. It requires ``scale_subnet=True``.
+
+    Args:
+        model_points: array-like (num_classes, P, 3), float. Prior points of
+            each class in the object frame (mm): cube corners or mesh samples,
+            the same number P for every class, no padding.
+        num_rotation_parameters: int. Only 3 (axis-angle / pi) is supported.
+        scale_subnet: bool. Whether the output and the targets carry a scale.
+        symmetric_loss: str. ``"add_s"`` or ``"add_s_volume"``.
+        volume_weight: float >= 0. Weight of the extent term of
+            ``"add_s_volume"``.
+
+    Call:
+        y_true: (B, A, W + 3), W = ``transformation_width(...)``: rotation
+            (3, axis-angle in radians divided by pi), scale (3, only with
+            ``scale_subnet``), translation (3, mm, camera frame), is_symmetric
+            (0/1), class id, anchor state.
+        y_pred: (B, A, W): rotation (3, axis-angle / pi), scale (3, only with
+            ``scale_subnet``), translation (3, mm).
+        Returns a scalar (mm).
+    """
+
+    def __init__(
+        self,
+        model_points,
+        num_rotation_parameters=3,
+        scale_subnet=False,
+        symmetric_loss="add_s",
+        volume_weight=1.0,
+        name="transformation_loss",
+        **kwargs,
+    ):
+        super().__init__(name=name, **kwargs)
+        points = np.asarray(model_points, dtype=np.float32)
+        if points.ndim != 3 or points.shape[-1] != 3 or points.shape[0] < 1 or points.shape[1] < 1:
+            raise ValueError(
+                f"model_points must have shape (num_classes, num_points, 3) with at least one class "
+                f"and one point; got shape {points.shape}."
+            )
+        if not np.all(np.isfinite(points)):
+            raise ValueError("model_points contains NaN or infinite values.")
+        if num_rotation_parameters != 3:
+            raise ValueError(
+                f"num_rotation_parameters ({num_rotation_parameters}) is not supported; only 3 (axis-angle) is."
+            )
+        if symmetric_loss not in SYMMETRIC_LOSSES:
+            raise ValueError(f"symmetric_loss ({symmetric_loss!r}) must be one of {SYMMETRIC_LOSSES}.")
+        if symmetric_loss == "add_s_volume" and not scale_subnet:
+            raise ValueError(
+                f"symmetric_loss ({symmetric_loss!r}) needs scale_subnet=True: without a predicted scale "
+                "the extent term is always 0."
+            )
+        if float(volume_weight) < 0.0:
+            raise ValueError(f"volume_weight ({volume_weight}) must be >= 0.")
+        self.model_points = points
+        self.num_rotation_parameters = int(num_rotation_parameters)
+        self.scale_subnet = bool(scale_subnet)
+        self.symmetric_loss = symmetric_loss
+        self.volume_weight = float(volume_weight)
+
+    @property
+    def width(self):
+        """Channels W of ``y_pred``."""
+        return transformation_width(self.num_rotation_parameters, self.scale_subnet)
+
+    def _split(self, tensor):
+        """Named slices of a (N, >= W) transformation: rotation (radians), scale, translation."""
+        r = self.num_rotation_parameters
+        parts = {"rotation": tensor[:, :r] * math.pi}
+        if self.scale_subnet:
+            parts["scale"] = tensor[:, r : r + 3]
+            parts["translation"] = tensor[:, r + 3 : r + 6]
+        else:
+            parts["scale"] = None
+            parts["translation"] = tensor[:, r : r + 3]
+        return parts
+
+    def call(self, y_true, y_pred):
+        width = self.width
+        if y_pred.shape[-1] is not None and y_pred.shape[-1] != width:
+            raise ValueError(f"y_pred has {y_pred.shape[-1]} channels; this loss expects {width}.")
+        if y_true.shape[-1] is not None and y_true.shape[-1] != width + 3:
+            raise ValueError(f"y_true has {y_true.shape[-1]} channels; this loss expects {width + 3}.")
+
+        positive = tf.where(tf.equal(_anchor_state(y_true), _POSITIVE))
+        true = tf.gather_nd(y_true, positive)  # (N, W + 3)
+        pred = tf.gather_nd(y_pred, positive)  # (N, W)
+        is_symmetric = tf.round(true[:, width]) > 0.5
+        class_ids = tf.cast(tf.round(true[:, width + 1]), tf.int32)
+
+        prior = tf.gather(tf.constant(self.model_points, dtype=y_pred.dtype), class_ids)  # (N, P, 3)
+        t = self._split(true[:, :width])
+        p = self._split(pred)
+        points_true = transform_points(prior, t["rotation"], t["translation"], t["scale"])
+        points_pred = transform_points(prior, p["rotation"], p["translation"], p["scale"])
+
+        asymmetric = tf.logical_not(is_symmetric)
+        add = add_distance(tf.boolean_mask(points_pred, asymmetric), tf.boolean_mask(points_true, asymmetric))
+        total = tf.reduce_sum(add)
+
+        sym_pred = tf.boolean_mask(points_pred, is_symmetric)
+        sym_true = tf.boolean_mask(points_true, is_symmetric)
+        total += tf.reduce_sum(add_s_distance(sym_pred, sym_true))
+
+        if self.symmetric_loss == "add_s_volume":
+            scale_true = tf.boolean_mask(t["scale"], is_symmetric)
+            scale_pred = tf.boolean_mask(p["scale"], is_symmetric)
+            object_points = tf.boolean_mask(prior, is_symmetric) * scale_true[:, None, :]
+            radius = tf.reduce_mean(_safe_sqrt(tf.reduce_sum(tf.square(object_points), axis=-1)), axis=-1)
+            extent = self.volume_weight * radius * extent_log_error(scale_pred, scale_true)
+            total += tf.reduce_sum(extent)
+
+        count = tf.cast(tf.shape(positive)[0], total.dtype)
+        return total / tf.maximum(count, 1.0)
+
+    def get_config(self):
+        config = super().get_config()
+        config.update(
+            model_points=self.model_points.tolist(),
+            num_rotation_parameters=self.num_rotation_parameters,
+            scale_subnet=self.scale_subnet,
+            symmetric_loss=self.symmetric_loss,
+            volume_weight=self.volume_weight,
+        )
+        return config
+
+
+def build_losses(model_points, scale_subnet=False, symmetric_loss="add_s", volume_weight=1.0, focal_gamma=2.0):
+    """The ``loss`` dict for ``model.compile``, keyed by output name.
+
+    Args:
+        model_points: array-like (num_classes, P, 3). Prior points (mm).
+        scale_subnet: bool. Whether the model has the scaling head.
+        symmetric_loss: str. ``"add_s"`` or ``"add_s_volume"``.
+        volume_weight: float. Extent-term weight of ``"add_s_volume"``.
+        focal_gamma: float. Focal exponent (``ORIGINAL_FOCAL_GAMMA`` = 1.5 to
+            match the original training).
+
+    Returns:
+        dict: ``{"classification": FocalLoss, "regression": SmoothL1Loss,
+        "transformation": TransformationLoss}``; pair it with
+        ``DEFAULT_LOSS_WEIGHTS``.
+    """
+    return {
+        "classification": FocalLoss(gamma=focal_gamma),
+        "regression": SmoothL1Loss(),
+        "transformation": TransformationLoss(
+            model_points,
+            scale_subnet=scale_subnet,
+            symmetric_loss=symmetric_loss,
+            volume_weight=volume_weight,
+        ),
+    }
