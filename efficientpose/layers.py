@@ -1,0 +1,379 @@
+"""Custom Keras layers of EfficientPose / ePose.
+
+All layers are registered serializable (``package="efficientpose"``), return
+their constructor arguments from ``get_config`` and change no state in
+``call``, so ``keras.saving.load_model`` needs no ``custom_objects``.
+Anchors are not inputs: layers that need them compute them from the input
+size in ``__init__`` (a deterministic function of their config).
+"""
+
+from __future__ import annotations
+
+import math
+
+import keras
+import numpy as np
+import tensorflow as tf
+from keras import ops
+
+from efficientpose.anchors import AnchorParameters, anchors_for_shape
+
+_PACKAGE = "efficientpose"
+
+
+def _anchor_params_from_config(value):
+    if value is None:
+        return None
+    if isinstance(value, AnchorParameters):
+        return value
+    return AnchorParameters(**{k: tuple(v) for k, v in value.items()})
+
+
+def _anchor_params_to_config(value):
+    if value is None:
+        return None
+    return {k: list(getattr(value, k)) for k in ("sizes", "strides", "ratios", "scales")}
+
+
+@keras.saving.register_keras_serializable(package=_PACKAGE)
+class WeightedAdd(keras.layers.Layer):
+    """Fast normalized fusion of BiFPN inputs (the original ``wBiFPNAdd``).
+
+    ``out = sum_i relu(w_i) * x_i / (sum_i relu(w_i) + epsilon)``, with one
+    trainable weight per input initialised to ``1 / num_inputs``.
+
+    Args:
+        epsilon: float. Stabilizer of the normalization.
+    Input: list of tensors of identical shape (B, H, W, C).
+    Output: (B, H, W, C).
+    """
+
+    def __init__(self, epsilon=1e-4, **kwargs):
+        super().__init__(**kwargs)
+        self.epsilon = epsilon
+
+    def build(self, input_shape):
+        num_inputs = len(input_shape)
+        self.w = self.add_weight(
+            name="w",
+            shape=(num_inputs,),
+            initializer=keras.initializers.Constant(1.0 / num_inputs),
+            trainable=True,
+        )
+
+    def call(self, inputs):
+        w = ops.relu(self.w)
+        total = inputs[0] * w[0]
+        for i in range(1, len(inputs)):
+            total = total + inputs[i] * w[i]
+        return total / (ops.sum(w) + self.epsilon)
+
+    def compute_output_shape(self, input_shape):
+        return input_shape[0]
+
+    def get_config(self):
+        return {**super().get_config(), "epsilon": self.epsilon}
+
+
+@keras.saving.register_keras_serializable(package=_PACKAGE)
+class RegressBoxes(keras.layers.Layer):
+    """Applies box deltas (ty, tx, th, tw) to the anchors of a square input.
+
+    Args:
+        image_size: int. Side of the network input, pixels.
+        anchor_params: AnchorParameters (or its dict) or None for the defaults.
+    Input: deltas (B, A, 4).
+    Output: boxes (B, A, 4) as (x1, y1, x2, y2), network-input pixels.
+    """
+
+    def __init__(self, image_size, anchor_params=None, **kwargs):
+        super().__init__(**kwargs)
+        self.image_size = int(image_size)
+        self.anchor_params = _anchor_params_from_config(anchor_params)
+        anchors, _ = anchors_for_shape((self.image_size, self.image_size), self.anchor_params)
+        self._anchors = anchors[None]
+
+    def call(self, deltas):
+        anchors = ops.convert_to_tensor(self._anchors, dtype=deltas.dtype)
+        wa = anchors[..., 2] - anchors[..., 0]
+        ha = anchors[..., 3] - anchors[..., 1]
+        cxa = (anchors[..., 0] + anchors[..., 2]) / 2.0
+        cya = (anchors[..., 1] + anchors[..., 3]) / 2.0
+        ty, tx, th, tw = deltas[..., 0], deltas[..., 1], deltas[..., 2], deltas[..., 3]
+        w = ops.exp(tw) * wa
+        h = ops.exp(th) * ha
+        cy = ty * ha + cya
+        cx = tx * wa + cxa
+        return ops.stack([cx - w / 2.0, cy - h / 2.0, cx + w / 2.0, cy + h / 2.0], axis=-1)
+
+    def compute_output_shape(self, input_shape):
+        return input_shape
+
+    def get_config(self):
+        return {
+            **super().get_config(),
+            "image_size": self.image_size,
+            "anchor_params": _anchor_params_to_config(self.anchor_params),
+        }
+
+
+@keras.saving.register_keras_serializable(package=_PACKAGE)
+class ClipBoxes(keras.layers.Layer):
+    """Clips boxes to [0, image_size - 1] (the original ``ClipBoxes``).
+
+    Args:
+        image_size: int. Side of the square network input, pixels.
+    Input/Output: boxes (B, A, 4) as (x1, y1, x2, y2).
+    """
+
+    def __init__(self, image_size, **kwargs):
+        super().__init__(**kwargs)
+        self.image_size = int(image_size)
+
+    def call(self, boxes):
+        return ops.clip(boxes, 0.0, float(self.image_size - 1))
+
+    def compute_output_shape(self, input_shape):
+        return input_shape
+
+    def get_config(self):
+        return {**super().get_config(), "image_size": self.image_size}
+
+
+@keras.saving.register_keras_serializable(package=_PACKAGE)
+class RegressTranslation(keras.layers.Layer):
+    """Applies (dx, dy) offsets to the translation anchors; passes tz through.
+
+    Args:
+        image_size: int. Side of the network input, pixels.
+        anchor_params: AnchorParameters (or its dict) or None for the defaults.
+    Input: raw translation (B, A, 3) = (dx, dy, tz) with dx, dy in strides.
+    Output: (B, A, 3) = (x, y, tz), x and y in network-input pixels.
+    """
+
+    def __init__(self, image_size, anchor_params=None, **kwargs):
+        super().__init__(**kwargs)
+        self.image_size = int(image_size)
+        self.anchor_params = _anchor_params_from_config(anchor_params)
+        _, translation_anchors = anchors_for_shape((self.image_size, self.image_size), self.anchor_params)
+        self._translation_anchors = translation_anchors[None]
+
+    def call(self, raw):
+        anchors = ops.convert_to_tensor(self._translation_anchors, dtype=raw.dtype)
+        stride = anchors[..., 2]
+        x = anchors[..., 0] + raw[..., 0] * stride
+        y = anchors[..., 1] + raw[..., 1] * stride
+        return ops.stack([x, y, raw[..., 2]], axis=-1)
+
+    def compute_output_shape(self, input_shape):
+        return input_shape
+
+    def get_config(self):
+        return {
+            **super().get_config(),
+            "image_size": self.image_size,
+            "anchor_params": _anchor_params_to_config(self.anchor_params),
+        }
+
+
+@keras.saving.register_keras_serializable(package=_PACKAGE)
+class CalculateTxTy(keras.layers.Layer):
+    """Back-projects the 2D centre and depth into a camera-frame translation.
+
+    ``Tz = tz * translation_scale_norm``, ``Tx = (x / image_scale - cx) * Tz / fx``,
+    ``Ty = (y / image_scale - cy) * Tz / fy``.
+
+    Inputs: [xy_tz (B, A, 3) from ``RegressTranslation``,
+             camera (B, 6) = [fx, fy, cx, cy, translation_scale_norm, image_scale]].
+    Output: (B, A, 3) translation in dataset units (mm for Linemod), camera frame.
+    """
+
+    def call(self, inputs):
+        xy_tz, camera = inputs
+        fx, fy, cx, cy, tz_scale, image_scale = (camera[:, i : i + 1] for i in range(6))
+        tz = xy_tz[..., 2] * tz_scale
+        tx = (xy_tz[..., 0] / image_scale - cx) * tz / fx
+        ty = (xy_tz[..., 1] / image_scale - cy) * tz / fy
+        return ops.stack([tx, ty, tz], axis=-1)
+
+    def compute_output_shape(self, input_shape):
+        return input_shape[0]
+
+
+@keras.saving.register_keras_serializable(package=_PACKAGE)
+class ScaleActivation(keras.layers.Layer):
+    """Maps the raw scaling head output to the predicted per-axis scale.
+
+    Args:
+        mode: str. ``"linear"`` (ePose: scale = raw) or ``"exp_offset"``
+            (scale = exp(raw) + offset, which bounds the volume from below).
+        offset: float. Lower bound of the scale for ``"exp_offset"``.
+    Input/Output: (B, A, 3), unitless factors of the class prior's size.
+    """
+
+    MODES = ("linear", "exp_offset")
+
+    def __init__(self, mode="linear", offset=0.2, **kwargs):
+        super().__init__(**kwargs)
+        if mode not in self.MODES:
+            raise ValueError(f"ScaleActivation mode must be one of {self.MODES}, got {mode!r}.")
+        self.mode = mode
+        self.offset = float(offset)
+
+    def call(self, raw):
+        if self.mode == "linear":
+            return raw
+        return ops.exp(raw) + self.offset
+
+    def compute_output_shape(self, input_shape):
+        return input_shape
+
+    def get_config(self):
+        return {**super().get_config(), "mode": self.mode, "offset": self.offset}
+
+
+def filter_detections(
+    boxes,
+    classification,
+    others,
+    score_threshold=0.01,
+    max_detections=100,
+    nms_threshold=0.5,
+    class_specific_filter=True,
+    nms=True,
+):
+    """Score threshold, NMS and top-k for one image (TensorFlow ops).
+
+    Args:
+        boxes: (A, 4) boxes (x1, y1, x2, y2).
+        classification: (A, C) class scores.
+        others: list of (A, k) tensors gathered alongside (rotation, ...).
+    Returns:
+        [boxes (D, 4), scores (D,), labels (D,) int32, *others (D, k)], with
+        D = max_detections, padded with -1 where fewer detections survive.
+    """
+
+    def indices_for(scores, label):
+        keep = tf.where(scores > score_threshold)[:, 0]
+        if nms:
+            selected = tf.image.non_max_suppression(
+                tf.gather(boxes, keep),
+                tf.gather(scores, keep),
+                max_output_size=max_detections,
+                iou_threshold=nms_threshold,
+            )
+            keep = tf.gather(keep, selected)
+        labels = tf.cast(label, tf.int64) * tf.ones_like(keep)
+        return tf.stack([keep, labels], axis=1)
+
+    if class_specific_filter:
+        num_classes = classification.shape[-1]
+        pairs = tf.concat([indices_for(classification[:, c], c) for c in range(num_classes)], axis=0)
+    else:
+        best = tf.reduce_max(classification, axis=1)
+        keep_pairs = indices_for(best, 0)
+        labels = tf.gather(tf.argmax(classification, axis=1), keep_pairs[:, 0])
+        pairs = tf.stack([keep_pairs[:, 0], labels], axis=1)
+
+    scores = tf.gather_nd(classification, pairs)
+    k = tf.minimum(max_detections, tf.shape(scores)[0])
+    scores, top = tf.nn.top_k(scores, k=k)
+    anchor_indices = tf.gather(pairs[:, 0], top)
+    labels = tf.cast(tf.gather(pairs[:, 1], top), tf.int32)
+    pad = tf.maximum(0, max_detections - tf.shape(scores)[0])
+
+    def padded(tensor):
+        tensor = tf.gather(tensor, anchor_indices)
+        return tf.pad(tensor, [[0, pad], [0, 0]], constant_values=-1)
+
+    outputs = [
+        padded(boxes),
+        tf.pad(scores, [[0, pad]], constant_values=-1),
+        tf.pad(labels, [[0, pad]], constant_values=-1),
+    ] + [padded(t) for t in others]
+    outputs[0].set_shape([max_detections, 4])
+    outputs[1].set_shape([max_detections])
+    outputs[2].set_shape([max_detections])
+    for tensor, source in zip(outputs[3:], others):
+        tensor.set_shape([max_detections, source.shape[-1]])
+    return outputs
+
+
+@keras.saving.register_keras_serializable(package=_PACKAGE)
+class FilterDetections(keras.layers.Layer):
+    """Score threshold, class-specific NMS and top-k over a batch.
+
+    Args:
+        score_threshold: float. Minimum score of a kept detection.
+        max_detections: int. Detections per image (padded with -1).
+        nms_threshold: float. IoU above which a lower-scored box is suppressed.
+        class_specific_filter: bool. NMS per class (original) or over the best class.
+        nms: bool. Apply NMS at all.
+    Inputs: [boxes (B, A, 4), classification (B, A, C), *others (B, A, k_i)]
+        where others are rotation, translation and optionally scaling.
+    Outputs: [boxes (B, D, 4), scores (B, D), labels (B, D) int32, *others (B, D, k_i)].
+    """
+
+    def __init__(
+        self,
+        score_threshold=0.5,
+        max_detections=100,
+        nms_threshold=0.5,
+        class_specific_filter=True,
+        nms=True,
+        **kwargs,
+    ):
+        super().__init__(**kwargs)
+        self.score_threshold = float(score_threshold)
+        self.max_detections = int(max_detections)
+        self.nms_threshold = float(nms_threshold)
+        self.class_specific_filter = bool(class_specific_filter)
+        self.nms = bool(nms)
+
+    def call(self, inputs):
+        boxes, classification, *others = inputs
+
+        def per_image(args):
+            return filter_detections(
+                args[0],
+                args[1],
+                list(args[2:]),
+                score_threshold=self.score_threshold,
+                max_detections=self.max_detections,
+                nms_threshold=self.nms_threshold,
+                class_specific_filter=self.class_specific_filter,
+                nms=self.nms,
+            )
+
+        signature = [
+            tf.TensorSpec((self.max_detections, 4), boxes.dtype),
+            tf.TensorSpec((self.max_detections,), classification.dtype),
+            tf.TensorSpec((self.max_detections,), tf.int32),
+        ] + [tf.TensorSpec((self.max_detections, t.shape[-1]), t.dtype) for t in others]
+        return tf.map_fn(per_image, [boxes, classification, *others], fn_output_signature=signature)
+
+    def compute_output_shape(self, input_shape):
+        boxes_shape, _, *others = input_shape
+        batch, detections = boxes_shape[0], self.max_detections
+        return [(batch, detections, 4), (batch, detections), (batch, detections)] + [
+            (batch, detections, s[-1]) for s in others
+        ]
+
+    def compute_output_spec(self, inputs):
+        boxes, classification, *others = inputs
+        shapes = self.compute_output_shape([boxes.shape, classification.shape] + [t.shape for t in others])
+        dtypes = [boxes.dtype, classification.dtype, "int32"] + [t.dtype for t in others]
+        return [keras.KerasTensor(s, dtype=d) for s, d in zip(shapes, dtypes)]
+
+    def get_config(self):
+        return {
+            **super().get_config(),
+            "score_threshold": self.score_threshold,
+            "max_detections": self.max_detections,
+            "nms_threshold": self.nms_threshold,
+            "class_specific_filter": self.class_specific_filter,
+            "nms": self.nms,
+        }
+
+
+ROTATION_SCALE = math.pi  # rotation outputs are axis-angle / pi
