@@ -15,9 +15,9 @@ divided by the number of positive anchors in the batch (at least 1), the
 transformation loss is the mean over positive anchors (0 when there are none).
 Sample weights are therefore not meaningful for these losses.
 
-Target layouts (``y_true``) are fixed by the anchor-target contract; the
-column positions live in the small ``_*_layout`` helpers below, not in the
-loss bodies.
+Target layouts (``y_true``) are fixed by the anchor-target contract
+(``generators.common``: ``transformation_layout()``); the transformation
+columns are named in one place, ``TransformationLoss._split``.
 
 Differences from the originals (see REFERENCE.md, "Known defects"):
 
