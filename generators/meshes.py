@@ -1,0 +1,257 @@
+"""Meshes for the synthetic datasets: read .obj/.ply, convert to mm, write Linemod models.
+
+A Linemod model is a PLY file ``models/obj_NN.ply`` with vertices in millimetres, in a model
+frame whose origin is the centre of the model's axis-aligned bounding cube, and one entry of
+``models/models_info.yml``: ``{diameter, min_x, min_y, min_z, size_x, size_y, size_z}`` (mm),
+where the diameter is the largest distance between two vertices.
+"""
+
+import dataclasses
+import pathlib
+
+import numpy as np
+import plyfile
+import yaml
+from scipy.spatial import ConvexHull, QhullError
+from scipy.spatial.distance import cdist
+
+# Millimetres per unit of the units a user mesh may come in.
+MM_PER_UNIT = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
+
+# Pairs of vertices compared per block when the diameter is brute-forced.
+_DIAMETER_BLOCK = 2048
+
+
+class MeshError(ValueError):
+    """A mesh file is missing, unreadable or has no usable geometry (the message names it)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Mesh:
+    """A triangle mesh.
+
+    vertices: float64 array (N, 3), in the unit stated by whoever made it (mm in this project).
+    faces: int64 array (M, 3), indices into ``vertices``.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+
+    def scaled(self, factor: float) -> "Mesh":
+        """The same mesh with every coordinate multiplied by ``factor``."""
+        return Mesh(self.vertices * float(factor), self.faces)
+
+    def translated(self, offset) -> "Mesh":
+        """The same mesh with ``offset`` (3,) added to every vertex."""
+        return Mesh(self.vertices + np.asarray(offset, dtype=np.float64), self.faces)
+
+
+# === Reading ===
+
+
+def load_mesh(path, units: str = "mm") -> Mesh:
+    """Reads a .obj or .ply triangle mesh and returns it in millimetres.
+
+    Args:
+        path: str or Path. The mesh file (``.obj`` or ``.ply``).
+        units: str. The unit of the file's coordinates, one of ``MM_PER_UNIT`` ("mm", "cm", "m").
+
+    Returns:
+        Mesh with vertices (N, 3) in mm, only the vertices the faces use.
+
+    Raises:
+        MeshError: the file is missing, of another type, corrupt, or has no triangles.
+    """
+    path = pathlib.Path(path)
+    if units not in MM_PER_UNIT:
+        raise MeshError(f"Unknown mesh unit {units!r} for {path}; use one of {sorted(MM_PER_UNIT)}.")
+    if not path.is_file():
+        raise MeshError(f"Mesh file {path} does not exist.")
+    readers = {".obj": read_obj, ".ply": read_ply}
+    reader = readers.get(path.suffix.lower())
+    if reader is None:
+        raise MeshError(f"Mesh file {path} has the suffix {path.suffix!r}; use one of {sorted(readers)}.")
+    mesh = compact(reader(path), path)
+    return mesh.scaled(MM_PER_UNIT[units])
+
+
+def read_obj(path) -> Mesh:
+    """Reads the geometry of a Wavefront OBJ file (``v`` and ``f`` lines; polygons fanned).
+
+    Args:
+        path: Path. The .obj file.
+
+    Returns:
+        Mesh in the file's units (all ``v`` vertices, faces (M, 3)).
+    """
+    vertices, faces = [], []
+    try:
+        with open(path, encoding="utf-8", errors="replace") as handle:
+            for line_number, line in enumerate(handle, start=1):
+                fields = line.split()
+                if not fields:
+                    continue
+                if fields[0] == "v":
+                    vertices.append([float(value) for value in fields[1:4]])
+                elif fields[0] == "f":
+                    faces.extend(_fan([_obj_index(field, len(vertices)) for field in fields[1:]]))
+    except (ValueError, IndexError) as error:
+        raise MeshError(f"Corrupt OBJ file {path} at line {line_number}: {error}") from error
+    return Mesh(np.asarray(vertices, dtype=np.float64).reshape(-1, 3), np.asarray(faces, dtype=np.int64).reshape(-1, 3))
+
+
+def _obj_index(field: str, num_vertices: int) -> int:
+    """The 0-based vertex index of an OBJ face field such as ``12/5/3`` or ``-1``."""
+    index = int(field.split("/")[0])
+    return index - 1 if index > 0 else num_vertices + index
+
+
+def _fan(polygon: list) -> list:
+    """Triangles (0, i, i + 1) covering a convex polygon given by vertex indices."""
+    return [[polygon[0], polygon[i], polygon[i + 1]] for i in range(1, len(polygon) - 1)]
+
+
+def read_ply(path) -> Mesh:
+    """Reads the geometry of a PLY file (ASCII or binary) with plyfile.
+
+    Args:
+        path: Path. The .ply file with a ``vertex`` element (x, y, z) and a ``face`` element
+            (``vertex_indices`` or ``vertex_index``).
+
+    Returns:
+        Mesh in the file's units.
+    """
+    try:
+        data = plyfile.PlyData.read(str(path))
+        vertex = data["vertex"]
+        vertices = np.stack([np.asarray(vertex[axis], dtype=np.float64) for axis in "xyz"], axis=1)
+        faces = _ply_faces(data, path)
+    except MeshError:
+        raise
+    except Exception as error:  # plyfile raises many types on a corrupt file
+        raise MeshError(f"Corrupt PLY file {path}: {error}") from error
+    return Mesh(vertices, faces)
+
+
+def _ply_faces(data, path) -> np.ndarray:
+    """Triangles (M, 3) of a PLY's ``face`` element, polygons fanned."""
+    names = [element.name for element in data.elements]
+    if "face" not in names:
+        raise MeshError(f"PLY file {path} has no face element (elements: {names}).")
+    face = data["face"]
+    prop = next((name for name in ("vertex_indices", "vertex_index") if name in face.data.dtype.names), None)
+    if prop is None:
+        raise MeshError(f"PLY file {path} has faces without vertex_indices ({face.data.dtype.names}).")
+    triangles = [tri for polygon in face[prop] for tri in _fan(list(polygon))]
+    return np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+
+
+def compact(mesh: Mesh, source="mesh") -> Mesh:
+    """Drops the vertices no face uses and checks the indices.
+
+    Args:
+        mesh: Mesh.
+        source: what to name in an error (the file).
+
+    Returns:
+        Mesh whose vertices are exactly those the faces use, in first-use order.
+    """
+    if len(mesh.faces) == 0:
+        raise MeshError(f"{source} has no triangles.")
+    if mesh.faces.min() < 0 or mesh.faces.max() >= len(mesh.vertices):
+        raise MeshError(f"{source} has face indices outside 0..{len(mesh.vertices) - 1}.")
+    if not np.all(np.isfinite(mesh.vertices)):
+        raise MeshError(f"{source} has non-finite vertex coordinates.")
+    used, inverse = np.unique(mesh.faces.ravel(), return_inverse=True)
+    return Mesh(mesh.vertices[used], inverse.reshape(-1, 3).astype(np.int64))
+
+
+# === Geometry ===
+
+
+def bbox_centre(vertices: np.ndarray) -> np.ndarray:
+    """Centre (3,) of the axis-aligned bounding box of vertices (N, 3)."""
+    return (vertices.min(axis=0) + vertices.max(axis=0)) / 2.0
+
+
+def centred(mesh: Mesh) -> Mesh:
+    """The mesh moved so that its bounding-box centre is the origin (the Linemod model frame)."""
+    return mesh.translated(-bbox_centre(mesh.vertices))
+
+
+def diameter(vertices: np.ndarray) -> float:
+    """Largest distance between two of the vertices (N, 3), exact.
+
+    The farthest pair lies on the convex hull, so only hull vertices are compared; a flat or
+    degenerate set falls back to comparing all vertices.
+    """
+    points = np.asarray(vertices, dtype=np.float64)
+    if len(points) < 2:
+        return 0.0
+    try:
+        points = points[ConvexHull(points).vertices]
+    except (QhullError, ValueError):
+        pass
+    best = 0.0
+    for start in range(0, len(points), _DIAMETER_BLOCK):
+        squared = cdist(points[start:start + _DIAMETER_BLOCK], points, "sqeuclidean")
+        best = max(best, float(squared.max()))
+    return float(np.sqrt(best))
+
+
+def model_info(vertices: np.ndarray) -> dict:
+    """The models_info.yml entry of a model with vertices (N, 3) in mm.
+
+    Returns:
+        dict with float values in mm: diameter, min_x, min_y, min_z, size_x, size_y, size_z.
+    """
+    low = vertices.min(axis=0)
+    size = vertices.max(axis=0) - low
+    info = {"diameter": diameter(vertices)}
+    info.update({f"min_{axis}": float(low[i]) for i, axis in enumerate("xyz")})
+    info.update({f"size_{axis}": float(size[i]) for i, axis in enumerate("xyz")})
+    return info
+
+
+# === Writing ===
+
+
+def write_ply(path, mesh: Mesh, color=None) -> None:
+    """Writes a binary PLY with vertex x, y, z (float32, the mesh's units) and triangles.
+
+    Args:
+        path: Path of the file to write.
+        mesh: Mesh (vertices in mm for a Linemod model).
+        color: optional (3,) uint8 RGB given to every vertex as red, green, blue.
+    """
+    fields = [("x", "f4"), ("y", "f4"), ("z", "f4")]
+    if color is not None:
+        fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    vertex = np.empty(len(mesh.vertices), dtype=fields)
+    for i, axis in enumerate("xyz"):
+        vertex[axis] = mesh.vertices[:, i]
+    if color is not None:
+        for i, channel in enumerate(("red", "green", "blue")):
+            vertex[channel] = int(color[i])
+    face = np.empty(len(mesh.faces), dtype=[("vertex_indices", "i4", (3,))])
+    face["vertex_indices"] = mesh.faces
+    elements = [plyfile.PlyElement.describe(vertex, "vertex"), plyfile.PlyElement.describe(face, "face")]
+    plyfile.PlyData(elements, text=False).write(str(path))
+
+
+def write_obj(path, mesh: Mesh) -> None:
+    """Writes the mesh as a plain OBJ (``v`` and ``f`` lines) in the mesh's units."""
+    lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in mesh.vertices]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in mesh.faces]
+    pathlib.Path(path).write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def write_models_info(path, infos: dict) -> None:
+    """Writes models_info.yml: ``{obj_id: {diameter, min_x, ..., size_z}}`` (mm).
+
+    Args:
+        path: Path of the yml file.
+        infos: dict obj_id (int) -> model_info() dict.
+    """
+    rounded = {int(obj_id): {key: round(float(value), 6) for key, value in info.items()} for obj_id, info in sorted(infos.items())}
+    pathlib.Path(path).write_text(yaml.safe_dump(rounded, sort_keys=True), encoding="utf-8")
