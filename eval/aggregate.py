@@ -1,0 +1,253 @@
+"""Aggregation of per-detection pose errors into every reported metric.
+
+One function, ``aggregate``, turns the matched errors of each class into the
+accuracies (correct / annotations, as the original EfficientPose), the mAP,
+the error statistics and the AUCs, per class and overall.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Mapping
+
+import numpy as np
+
+from eval.matching import average_precision
+
+AVERAGES = ("class", "instance")
+
+
+@dataclass(frozen=True)
+class Thresholds:
+    """Correctness thresholds, in the units of the data.
+
+    Attributes:
+        diameter_fraction: ADD / ADD-S / ADD(-S) correct if the error is
+            <= this fraction of the object's diameter (0.1).
+        translation: 5cm 5deg translation bound, data units (50 for mm).
+        rotation_deg: 5cm 5deg rotation bound in degrees (5).
+        pixels: 2D projection bound in pixels (5).
+        auc_max_distance: upper end of the YCB-style ADD-S AUC, data units
+            (10 cm: 100 for mm).
+        curve_points: samples of the accuracy-threshold curves.
+    """
+
+    diameter_fraction: float = 0.1
+    translation: float = 50.0
+    rotation_deg: float = 5.0
+    pixels: float = 5.0
+    auc_max_distance: float = 100.0
+    curve_points: int = 101
+
+    def __post_init__(self):
+        for name in ("diameter_fraction", "translation", "rotation_deg", "pixels", "auc_max_distance"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"Thresholds.{name} must be a finite number > 0, got {value!r}.")
+        if not isinstance(self.curve_points, int) or self.curve_points < 2:
+            raise ValueError(f"Thresholds.curve_points must be an int >= 2, got {self.curve_points!r}.")
+
+    @classmethod
+    def for_units(cls, units_per_metre=1000.0, **overrides):
+        """Thresholds for data in units with ``units_per_metre`` (1000: mm)."""
+        if not units_per_metre > 0:
+            raise ValueError(f"units_per_metre must be > 0, got {units_per_metre!r}.")
+        values = {"translation": 0.05 * units_per_metre, "auc_max_distance": 0.1 * units_per_metre}
+        values.update(overrides)
+        return cls(**values)
+
+
+def _vector(values, name, dtype=np.float64):
+    return np.asarray(values if values is not None else [], dtype=dtype).reshape(-1)
+
+
+@dataclass
+class ClassMatches:
+    """Everything the evaluation found for one class, over all images.
+
+    Attributes:
+        num_annotations: int. Ground-truth instances of the class.
+        scores: (D,) confidences of all its detections.
+        true_positives: (D,) bool, whether each matched an annotation.
+        add, add_s: (M,) ADD and ADD-S of the M matched detections, data units.
+        rotation_error: (M,) degrees.
+        translation_error: (M,) data units.
+        projection_error: (M,) mean 2D reprojection error, pixels.
+    """
+
+    num_annotations: int
+    scores: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    true_positives: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    add: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    add_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    rotation_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    translation_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    projection_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def __post_init__(self):
+        self.scores = _vector(self.scores, "scores")
+        self.true_positives = _vector(self.true_positives, "true_positives", bool)
+        if self.scores.shape != self.true_positives.shape:
+            raise ValueError(
+                f"scores ({self.scores.shape[0]}) and true_positives ({self.true_positives.shape[0]}) "
+                "must have one entry per detection."
+            )
+        matched = int(self.true_positives.sum())
+        for name in ("add", "add_s", "rotation_error", "translation_error", "projection_error"):
+            values = _vector(getattr(self, name), name)
+            if values.shape[0] != matched:
+                raise ValueError(
+                    f"{name} must have one value per matched detection ({matched}), got {values.shape[0]}."
+                )
+            setattr(self, name, values)
+        if not 0 <= matched <= self.num_annotations:
+            raise ValueError(
+                f"{matched} matched detections cannot exceed the {self.num_annotations} annotations."
+            )
+
+
+def _accuracy(errors, bound, num_annotations):
+    return float(np.count_nonzero(errors <= bound) / num_annotations)
+
+
+def _auc(normalized_errors, num_annotations):
+    """Exact area under accuracy(threshold) for thresholds 0..1, normalized to [0, 1].
+
+    accuracy(x) = #{e <= x} / N is a step function; its integral over [0, 1]
+    is the mean of max(0, 1 - e) over the annotations (misses add 0).
+    """
+    return float(np.sum(np.clip(1.0 - normalized_errors, 0.0, None)) / num_annotations)
+
+
+def _curve(normalized_errors, num_annotations, grid):
+    return (np.searchsorted(np.sort(normalized_errors), grid, side="right") / num_annotations).tolist()
+
+
+def _stats(values):
+    if values.size == 0:
+        return math.nan, math.nan
+    return float(values.mean()), float(values.std())
+
+
+def _class_metrics(m: ClassMatches, diameter, symmetric, thr: Thresholds, grid):
+    n = m.num_annotations
+    mixed = m.add_s if symmetric else m.add
+    bound = thr.diameter_fraction * diameter
+    correct_5_5 = (m.translation_error <= thr.translation) & (m.rotation_error <= thr.rotation_deg)
+    metrics = {
+        "num_annotations": int(n),
+        "num_detections": int(m.scores.size),
+        "num_matched": int(m.true_positives.sum()),
+        "symmetric": bool(symmetric),
+        "diameter": float(diameter),
+        "mAP": average_precision(m.scores, m.true_positives, n),
+        "ADD": _accuracy(m.add, bound, n),
+        "ADD-S": _accuracy(m.add_s, bound, n),
+        "ADD(-S)": _accuracy(mixed, bound, n),
+        "5cm_5deg": float(np.count_nonzero(correct_5_5) / n),
+        "2D_projection": _accuracy(m.projection_error, thr.pixels, n),
+        "AUC_ADD-S": _auc(m.add_s / thr.auc_max_distance, n),
+        "AUC_ADD(-S)": _auc(mixed / bound, n),
+    }
+    for key, values in (
+        ("translation_error", m.translation_error),
+        ("rotation_error", m.rotation_error),
+        ("ADD_error", m.add),
+        ("ADD-S_error", m.add_s),
+        ("ADD(-S)_error", mixed),
+        ("projection_error", m.projection_error),
+    ):
+        metrics[f"mean_{key}"], metrics[f"std_{key}"] = _stats(values)
+    curves = {
+        "ADD(-S)": _curve(mixed / diameter, n, grid["fraction"]),
+        "ADD-S": _curve(m.add_s, n, grid["distance"]),
+    }
+    return metrics, curves
+
+
+COUNT_KEYS = ("num_annotations", "num_detections", "num_matched")
+
+
+def aggregate(class_matches: Mapping[int, ClassMatches], diameters: Mapping[int, float],
+              symmetric: Mapping[int, bool], thresholds: Thresholds | None = None,
+              names: Mapping[int, str] | None = None, average: str = "class") -> dict:
+    """Every metric, per class and overall, from the matched errors of each class.
+
+    Accuracies are correct / annotations (unmatched annotations count as
+    misses). ADD(-S) uses ADD-S for symmetric classes and ADD otherwise.
+    Classes without annotations get NaN metrics (mAP 0, as the original) and
+    are left out of the overall values.
+
+    Args:
+        class_matches: {label: ClassMatches}.
+        diameters: {label: diameter in data units} for every label.
+        symmetric: {label: bool}; labels left out count as not symmetric.
+        thresholds: Thresholds (default: mm data).
+        names: optional {label: class name} for the report.
+        average: "class": overall = mean over classes with annotations (the
+            original's default); "instance": weighted by annotations.
+    Returns:
+        dict with
+          "overall": {metric: float} (the keys of a class, counts summed),
+          "per_class": {label: {"name", metric: float, ...}},
+          "curves": {"ADD(-S)": {"thresholds": fractions of the diameter,
+                     "overall": [...], label: [...]}, "ADD-S": {"thresholds":
+                     data units up to auc_max_distance, ...}},
+          "thresholds": the Thresholds as a dict, "average": average.
+    """
+    if average not in AVERAGES:
+        raise ValueError(f"average must be one of {AVERAGES}, got {average!r}.")
+    thr = thresholds or Thresholds()
+    grid = {
+        "fraction": np.linspace(0.0, thr.diameter_fraction, thr.curve_points),
+        "distance": np.linspace(0.0, thr.auc_max_distance, thr.curve_points),
+    }
+    per_class, class_curves, weights = {}, {}, {}
+    for label in sorted(class_matches):
+        matches = class_matches[label]
+        if not isinstance(matches, ClassMatches):
+            raise TypeError(f"class_matches[{label!r}] must be a ClassMatches, got {type(matches).__name__}.")
+        if label not in diameters or not diameters[label] > 0:
+            raise ValueError(
+                f"diameters must give a positive diameter for class {label!r}, got "
+                f"{diameters.get(label)!r}."
+            )
+        name = (names or {}).get(label, str(label))
+        if matches.num_annotations == 0:
+            per_class[label] = {"name": name, "num_annotations": 0,
+                                "num_detections": int(matches.scores.size), "num_matched": 0,
+                                "mAP": 0.0}
+            continue
+        metrics, curves = _class_metrics(matches, float(diameters[label]), bool(symmetric.get(label, False)), thr, grid)
+        per_class[label] = {"name": name, **metrics}
+        class_curves[label] = curves
+        weights[label] = matches.num_annotations
+
+    overall = {key: sum(int(c.get(key, 0)) for c in per_class.values()) for key in COUNT_KEYS}
+    labels = list(weights)
+    metric_keys = [k for k in (per_class[labels[0]] if labels else {}) if k not in COUNT_KEYS
+                   and k not in ("name", "symmetric", "diameter")]
+    for key in metric_keys:
+        values = np.array([per_class[label][key] for label in labels])
+        w = np.array([weights[label] for label in labels], dtype=np.float64)
+        if average == "class":
+            w = np.ones_like(w)
+        finite = np.isfinite(values)
+        overall[key] = float(np.sum(values[finite] * w[finite]) / np.sum(w[finite])) if finite.any() else math.nan
+    if not labels:
+        for key in ("mAP", "ADD", "ADD-S", "ADD(-S)", "5cm_5deg", "2D_projection", "AUC_ADD-S", "AUC_ADD(-S)"):
+            overall[key] = math.nan
+
+    curves = {}
+    for kind, axis in (("ADD(-S)", "fraction"), ("ADD-S", "distance")):
+        entry = {"thresholds": grid[axis].tolist()}
+        if labels:
+            stacked = np.array([class_curves[label][kind] for label in labels])
+            w = np.array([1.0 if average == "class" else weights[label] for label in labels])
+            entry["overall"] = (w @ stacked / w.sum()).tolist()
+        for label in labels:
+            entry[label] = class_curves[label][kind]
+        curves[kind] = entry
+    return {"overall": overall, "per_class": per_class, "curves": curves,
+            "thresholds": asdict(thr), "average": average}

@@ -1,0 +1,183 @@
+"""Matching detections to ground truth by 2D IoU, and average precision.
+
+The rules are the original EfficientPose evaluation's (itself keras-retinanet's):
+per image and class, detections are visited by decreasing score; each one is
+compared with the annotation it overlaps most; it is a true positive when that
+IoU is >= the threshold and the annotation was not matched before, otherwise a
+false positive. Average precision is the area under the precision envelope
+(py-faster-rcnn / VOC 2010+), with recall = true positives / annotations.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+MATCHING_STRATEGIES = ("original", "unassigned")
+
+
+@dataclass(frozen=True)
+class ImageMatches:
+    """Result of matching the detections of one image and class.
+
+    Attributes:
+        gt_index: (D,) int64. Index of the annotation matched by each
+            detection (in the order given), -1 for a false positive.
+        iou: (D,) float64. IoU with the annotation each detection was
+            compared with (0 when there was none).
+    """
+
+    gt_index: np.ndarray
+    iou: np.ndarray
+
+    @property
+    def true_positives(self) -> np.ndarray:
+        """(D,) bool: detections matched to an annotation."""
+        return self.gt_index >= 0
+
+
+def _as_boxes(boxes, name):
+    array = np.asarray(boxes, dtype=np.float64)
+    if array.ndim == 1 and array.size == 0:
+        array = array.reshape(0, 4)
+    if array.ndim != 2 or array.shape[1] < 4:
+        raise ValueError(
+            f"{name} must be an array of shape (N, 4) with x1, y1, x2, y2 in pixels, "
+            f"got an array of shape {array.shape}."
+        )
+    array = array[:, :4]
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} must be finite, got NaN or infinite values.")
+    return array
+
+
+def box_iou(boxes_a, boxes_b, pixel_offset=1.0):
+    """Pairwise intersection over union of axis-aligned boxes.
+
+    Args:
+        boxes_a: (A, 4) boxes x1, y1, x2, y2 in pixels (extra columns ignored).
+        boxes_b: (B, 4) boxes likewise.
+        pixel_offset: float. Added to every width and height: 1 counts the
+            pixels of inclusive integer corners, as the original's
+            ``compute_overlap``; 0 gives the continuous IoU.
+    Returns:
+        (A, B) float64 IoU in [0, 1]; 0 where boxes do not overlap.
+    """
+    a = _as_boxes(boxes_a, "boxes_a")
+    b = _as_boxes(boxes_b, "boxes_b")
+    width = np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0]) + pixel_offset
+    height = np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1]) + pixel_offset
+    intersection = np.where((width > 0) & (height > 0), width * height, 0.0)
+    area_a = (a[:, 2] - a[:, 0] + pixel_offset) * (a[:, 3] - a[:, 1] + pixel_offset)
+    area_b = (b[:, 2] - b[:, 0] + pixel_offset) * (b[:, 3] - b[:, 1] + pixel_offset)
+    union = area_a[:, None] + area_b[None, :] - intersection
+    with np.errstate(divide="ignore", invalid="ignore"):
+        iou = np.where(intersection > 0, intersection / np.where(union > 0, union, 1.0), 0.0)
+    return iou
+
+
+def match_detections(detection_boxes, detection_scores, gt_boxes, iou_threshold=0.5,
+                     strategy="original", pixel_offset=1.0):
+    """Matches the detections of one image and one class to its annotations.
+
+    Args:
+        detection_boxes: (D, 4) x1, y1, x2, y2 in original-image pixels.
+        detection_scores: (D,) confidences; detections are visited from the
+            highest (ties keep the given order).
+        gt_boxes: (G, 4) annotated boxes, same units.
+        iou_threshold: float. Minimum IoU of a true positive (0.5).
+        strategy: "original": a detection is compared with its best-overlapping
+            annotation and is a false positive if that one is taken (the
+            original EfficientPose); "unassigned": compared with the best
+            annotation not yet taken (COCO style).
+        pixel_offset: see ``box_iou``.
+    Returns:
+        ImageMatches with (D,) arrays in the order the detections were given.
+    """
+    if strategy not in MATCHING_STRATEGIES:
+        raise ValueError(f"strategy must be one of {MATCHING_STRATEGIES}, got {strategy!r}.")
+    if not 0.0 <= float(iou_threshold) <= 1.0:
+        raise ValueError(f"iou_threshold must be in [0, 1], got {iou_threshold!r}.")
+    det = _as_boxes(detection_boxes, "detection_boxes")
+    scores = np.asarray(detection_scores, dtype=np.float64).reshape(-1)
+    if scores.shape[0] != det.shape[0]:
+        raise ValueError(
+            f"detection_scores must have one score per detection box ({det.shape[0]}), "
+            f"got {scores.shape[0]}."
+        )
+    gt = _as_boxes(gt_boxes, "gt_boxes")
+    gt_index = np.full(det.shape[0], -1, dtype=np.int64)
+    best_iou = np.zeros(det.shape[0])
+    if det.shape[0] == 0 or gt.shape[0] == 0:
+        return ImageMatches(gt_index, best_iou)
+    overlaps = box_iou(det, gt, pixel_offset=pixel_offset)
+    taken = np.zeros(gt.shape[0], dtype=bool)
+    for d in np.argsort(-scores, kind="stable"):
+        candidates = overlaps[d] if strategy == "original" else np.where(taken, -1.0, overlaps[d])
+        g = int(np.argmax(candidates))
+        best_iou[d] = max(candidates[g], 0.0)
+        if candidates[g] >= iou_threshold and not taken[g]:
+            taken[g] = True
+            gt_index[d] = g
+    return ImageMatches(gt_index, best_iou)
+
+
+def compute_ap(recall, precision):
+    """Area under the precision envelope of a precision-recall curve.
+
+    Sentinels (recall 0 and 1, precision 0) are added, precision is made
+    non-increasing from the right, and the area is summed where recall
+    changes (the py-faster-rcnn rule used by the original).
+
+    Args:
+        recall: (K,) non-decreasing recall values in [0, 1].
+        precision: (K,) precision values in [0, 1].
+    Returns:
+        float in [0, 1].
+    """
+    recall = np.asarray(recall, dtype=np.float64).reshape(-1)
+    precision = np.asarray(precision, dtype=np.float64).reshape(-1)
+    if recall.shape != precision.shape:
+        raise ValueError(
+            f"recall and precision must have the same length, got {recall.shape[0]} and "
+            f"{precision.shape[0]}."
+        )
+    mrec = np.concatenate(([0.0], recall, [1.0]))
+    mpre = np.concatenate(([0.0], precision, [0.0]))
+    mpre = np.maximum.accumulate(mpre[::-1])[::-1]
+    changes = np.flatnonzero(mrec[1:] != mrec[:-1])
+    return float(np.sum((mrec[changes + 1] - mrec[changes]) * mpre[changes + 1]))
+
+
+def average_precision(scores, true_positives, num_annotations):
+    """Average precision of one class over a whole dataset.
+
+    Args:
+        scores: (D,) confidences of every detection of the class, all images.
+        true_positives: (D,) bool, whether each detection matched an annotation.
+        num_annotations: int. Annotations of the class, all images.
+    Returns:
+        float AP in [0, 1]; 0 when the class has no annotation (as the original).
+    """
+    scores = np.asarray(scores, dtype=np.float64).reshape(-1)
+    hits = np.asarray(true_positives, dtype=bool).reshape(-1)
+    if scores.shape != hits.shape:
+        raise ValueError(
+            f"scores and true_positives must have the same length, got {scores.shape[0]} and "
+            f"{hits.shape[0]}."
+        )
+    if num_annotations < 0:
+        raise ValueError(f"num_annotations must be >= 0, got {num_annotations}.")
+    if num_annotations == 0:
+        return 0.0
+    if hits.sum() > num_annotations:
+        raise ValueError(
+            f"{int(hits.sum())} true positives cannot exceed the {num_annotations} annotations."
+        )
+    order = np.argsort(-scores, kind="stable")
+    tp = np.cumsum(hits[order])
+    fp = np.cumsum(~hits[order])
+    recall = tp / num_annotations
+    precision = tp / np.maximum(tp + fp, np.finfo(np.float64).eps)
+    return compute_ap(recall, precision)
