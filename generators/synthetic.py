@@ -250,6 +250,15 @@ def prepare_object(spec: ObjectSpec, work_dir: pathlib.Path) -> PreparedObject:
 # === Camera geometry ===
 
 
+def camera_for(width: int, height: int, K=LINEMOD_K, size=(640, 480)) -> tuple:
+    """K (3x3 tuples, pixels) of a camera of ``size`` rescaled to an image of width x height."""
+    sx, sy = width / size[0], height / size[1]
+    K = np.asarray(K, dtype=np.float64)
+    scaled = np.array([[K[0, 0] * sx, 0.0, (K[0, 2] + 0.5) * sx - 0.5],
+                       [0.0, K[1, 1] * sy, (K[1, 2] + 0.5) * sy - 0.5], [0.0, 0.0, 1.0]])
+    return tuple(tuple(float(v) for v in row) for row in scaled)
+
+
 def projection_matrix(K, width: int, height: int, near: float, far: float) -> np.ndarray:
     """OpenGL projection (4, 4) reproducing the pinhole K (pixels) for an image of width x height.
 
@@ -860,11 +869,10 @@ def generate_dataset(out, spec: DatasetSpec, overwrite: bool = False, progress=N
         with tempfile.TemporaryDirectory(prefix="epose-meshes-") as work:
             objects = [prepare_object(obj, pathlib.Path(work)) for obj in spec.objects]
             renderer = Renderer(objects, spec.width, spec.height, spec.camera_K, spec.params)
-            write_models(tmp, objects)
             total = spec.num_images * (len(objects) if spec.scene == "linemod" else 1)
-            counter = _Counter(total, progress)
             writer = write_linemod_scene if spec.scene == "linemod" else write_occlusion_scene
-            writer(tmp, renderer, objects, spec, counter)
+            writer(tmp, renderer, objects, spec, _Counter(total, progress))
+            write_models(tmp, objects)  # models and marker last: a partial folder never looks complete
         write_yaml(tmp / INFO_FILE, spec.describe())
         publish(tmp, out, overwrite)
     except BaseException:
@@ -917,7 +925,8 @@ def spec_from_args(args: argparse.Namespace) -> DatasetSpec:
         raise SyntheticDataError("Use either --objects (built-in) or --mesh (your own), not both.")
     objects = user_objects(args.mesh, args.mesh_units, args.mesh_ids) if args.mesh else select_objects(args.objects)
     return DatasetSpec(scene=args.scene, num_images=args.num_images, seed=args.seed, objects=objects,
-                       width=args.width, height=args.height, train_fraction=args.train_fraction)
+                       width=args.width, height=args.height, camera_K=camera_for(args.width, args.height),
+                       train_fraction=args.train_fraction)
 
 
 def print_progress(done: int, total: int) -> None:
