@@ -1,0 +1,678 @@
+"""The common data generator: load -> filter -> augment -> preprocess -> targets.
+
+``Generator`` is a ``keras.utils.PyDataset`` yielding, per batch,
+``([images, camera], targets)``:
+
+* ``images``: (B, S, S, 3) float32, preprocessed as the original (ImageNet
+  normalization, longer side resized to S, zero padding bottom/right).
+* ``camera``: (B, 6) float32 ``[fx, fy, cx, cy, translation_scale_norm, scale]``.
+* ``targets``: dict of float32 arrays over the A anchors of the input
+  (A = 49104 at S = 512), in the original's layout:
+
+  - ``"classification"`` (B, A, C + 1): one-hot class, then the anchor state.
+  - ``"regression"`` (B, A, 4 + 1): box deltas (ty, tx, th, tw), then the state.
+  - ``"transformation"`` (B, A, W): ``rotation`` (3, axis-angle / pi),
+    ``scale`` (3, only with ``scale_targets=True``: instance size / class
+    prior size per axis, so that target points = prior points * scale),
+    ``translation`` (3, tx, ty, tz, dataset units (mm), camera frame),
+    ``is_symmetric`` (1), ``class_id`` (1), anchor state (1).
+    W = 9, or 12 with scale targets; ``transformation_layout()`` names the
+    columns.
+
+  The anchor state is -1 (ignore), 0 (background) or 1 (foreground): an
+  anchor is foreground at IoU >= 0.5 with a box (and the best anchor of each
+  box always is), ignored between 0.4 and 0.5, and ignored when its centre
+  lies outside the network input (as the original; with
+  ``ignore_padding_anchors=True`` also outside the resized image, i.e. over
+  the padding).
+
+A dataset subclasses ``Generator`` and overrides only its loading hooks:
+``size``, ``load_image``, ``load_mask``, ``load_annotations``,
+``load_camera_matrix`` and (for multi-object masks) ``mask_values``. Before
+calling ``Generator.__init__`` it sets the class tables:
+
+* ``class_to_name``: label -> name;
+* ``class_labels_to_object_ids``: label -> dataset object id;
+* ``class_object_ids``: label -> tuple of the object ids that make up the
+  class (one id, or several for ePose's one-class mode);
+* ``object_models``: object id -> ``ObjectModel`` for every object that can
+  appear (and the ``loss_model_from`` object);
+* ``symmetric_object_ids``: frozenset of symmetric object ids.
+
+Annotations (``load_annotations(i)``) are a dict of per-instance arrays in
+original pixels: ``labels`` (N,) int, ``bboxes`` (N, 4) x1 y1 x2 y2,
+``rotations`` (N, 5) = axis-angle (3, radians), is_symmetric, class id (the
+original's packing), ``translations`` (N, 3) mm, ``translations_x_y_2D``
+(N, 2) projected model origin, pixels, ``object_ids`` (N,), ``sizes`` (N, 3)
+instance cube size, mm, and ``scales`` (N, 3) = sizes / class prior size.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import warnings
+
+import cv2
+import keras
+import numpy as np
+
+from efficientpose.anchors import (
+    DEFAULT_ANCHOR_PARAMETERS,
+    anchors_for_shape,
+    assign_anchors,
+    bbox_transform,
+)
+from efficientpose.preprocessing import camera_parameters, input_size_for_phi
+from efficientpose.preprocessing import preprocess_image as _preprocess_image
+from generators import augmentation
+from generators.models3d import ModelInfo, cube_corners, sample_points
+
+POINT_SOURCES = ("mesh", "cube")
+ANNOTATION_KEYS = ("labels", "bboxes", "rotations", "translations", "translations_x_y_2D")
+NUM_ROTATION_PARAMETERS = 3
+NUM_TRANSLATION_PARAMETERS = 3
+
+
+@dataclasses.dataclass(frozen=True)
+class ObjectModel:
+    """One object's 3D model.
+
+    Attributes:
+        object_id: int. Dataset object id.
+        name: str.
+        info: ModelInfo. Diameter and bounding cube, mm.
+        points: (N, 3) float32 mesh vertices, mm, or None (no mesh loaded).
+    """
+
+    object_id: int
+    name: str
+    info: ModelInfo
+    points: np.ndarray | None = None
+
+    @property
+    def cube(self):
+        return self.info.cube
+
+
+def empty_annotations():
+    """Annotations of an image with no object (all arrays with N = 0)."""
+    return {
+        "labels": np.zeros((0,), dtype=np.int64),
+        "bboxes": np.zeros((0, 4)),
+        "rotations": np.zeros((0, NUM_ROTATION_PARAMETERS + 2)),
+        "translations": np.zeros((0, 3)),
+        "translations_x_y_2D": np.zeros((0, 2)),
+        "object_ids": np.zeros((0,), dtype=np.int64),
+        "sizes": np.zeros((0, 3)),
+        "scales": np.zeros((0, 3)),
+    }
+
+
+def select_instances(annotations, keep):
+    """The annotations of the instances where ``keep`` (N,) bool is True."""
+    keep = np.asarray(keep, dtype=bool)
+    return {key: np.asarray(value)[keep] for key, value in annotations.items()}
+
+
+def anchor_targets(anchors, annotations_group, num_classes, transformation_width, valid_extents,
+                   negative_overlap=0.4, positive_overlap=0.5):
+    """Anchor targets of a batch (numpy).
+
+    Args:
+        anchors: (A, 4) boxes x1 y1 x2 y2, network-input pixels.
+        annotations_group: list of B annotation dicts with ``bboxes`` (N, 4)
+            in network-input pixels, ``labels`` (N,) and
+            ``transformation_targets`` (N, W - 1).
+        num_classes: int C.
+        transformation_width: int W (including the anchor state).
+        valid_extents: list of B (height, width): anchors whose centre lies
+            at or beyond it are ignored.
+    Returns:
+        dict of float32 ``classification`` (B, A, C + 1), ``regression``
+        (B, A, 5), ``transformation`` (B, A, W).
+    """
+    batch, count = len(annotations_group), anchors.shape[0]
+    classification = np.zeros((batch, count, num_classes + 1), dtype=np.float32)
+    regression = np.zeros((batch, count, 4 + 1), dtype=np.float32)
+    transformation = np.zeros((batch, count, transformation_width), dtype=np.float32)
+    centres = np.stack([(anchors[:, 0] + anchors[:, 2]) / 2, (anchors[:, 1] + anchors[:, 3]) / 2], axis=1)
+    for b, annotations in enumerate(annotations_group):
+        boxes = annotations["bboxes"]
+        state = np.zeros((count,), dtype=np.float32)
+        if boxes.shape[0]:
+            match = assign_anchors(anchors, boxes, negative_overlap, positive_overlap)
+            positive, argmax = match["positive"], match["argmax"]
+            state[match["ignore"]] = -1
+            state[positive] = 1
+            labels = annotations["labels"].astype(np.int64)
+            classification[b, positive, labels[argmax[positive]]] = 1
+            regression[b, :, :4] = bbox_transform(anchors, boxes[argmax])
+            transformation[b, :, :-1] = annotations["transformation_targets"][argmax]
+        height, width = valid_extents[b]
+        state[(centres[:, 0] >= width) | (centres[:, 1] >= height)] = -1
+        classification[b, :, -1] = state
+        regression[b, :, -1] = state
+        transformation[b, :, -1] = state
+    return {"classification": classification, "regression": regression, "transformation": transformation}
+
+
+class Generator(keras.utils.PyDataset):
+    """Base generator of EfficientPose / ePose training batches.
+
+    Args:
+        phi: int. Scaling coefficient 0..6; selects the input size S.
+        image_size: int or None. Overrides S (a multiple of 128).
+        batch_size: int >= 1.
+        shuffle: bool. Shuffle the image order every epoch (seeded).
+        seed: int or None. Seed of the shuffling and augmentation; None draws
+            one (kept in ``self.seed``). Batch ``i`` of epoch ``e`` is a pure
+            function of (seed, e, i), also across workers.
+        use_6dof_augmentation: bool. In-plane rotation and scale with poses.
+        use_color_augmentation: bool. RandAugment colour operations.
+        chance_no_augmentation: float. Probability that an image is left as is.
+        rotation_range: (min, max) in-plane rotation, degrees.
+        scale_range: (min, max) 6DoF zoom factor.
+        color_num_ops: (min, max) colour operations per image.
+        color_magnitude: (min, max) colour magnitude (0-30 scale).
+        translation_scale_norm: float. Divisor of translations for the
+            network (1000 for mm data).
+        points: ``"mesh"`` (num_points mesh vertices, the original) or
+            ``"cube"`` (the 8 corners of the bounding cube, ePose).
+        num_points: int. Loss points per class with ``points="mesh"``.
+        loss_model_from: int or None. Object id whose mesh / cube every class
+            uses for the loss and as its prior (the paper's swap experiment).
+        scale_targets: bool. Add the 3 scale targets to ``transformation``.
+        ignore_padding_anchors: bool. Also ignore anchors centred over the
+            zero padding of the input.
+        workers, use_multiprocessing, max_queue_size: passed to PyDataset.
+    """
+
+    def __init__(
+        self,
+        *,
+        phi=0,
+        image_size=None,
+        batch_size=1,
+        shuffle=True,
+        seed=None,
+        use_6dof_augmentation=False,
+        use_color_augmentation=False,
+        chance_no_augmentation=0.02,
+        rotation_range=(0.0, 360.0),
+        scale_range=(0.7, 1.3),
+        color_num_ops=(1, 3),
+        color_magnitude=(1, 14),
+        translation_scale_norm=1000.0,
+        points="mesh",
+        num_points=500,
+        loss_model_from=None,
+        scale_targets=False,
+        ignore_padding_anchors=False,
+        workers=1,
+        use_multiprocessing=False,
+        max_queue_size=10,
+    ):
+        super().__init__(workers=workers, use_multiprocessing=use_multiprocessing, max_queue_size=max_queue_size)
+        # === Argument checks ===
+        if image_size is not None and (not isinstance(image_size, int) or image_size < 128 or image_size % 128):
+            raise ValueError(f"image_size must be a positive multiple of 128 (e.g. 256, 512), got {image_size!r}.")
+        if not isinstance(batch_size, int) or isinstance(batch_size, bool) or batch_size < 1:
+            raise ValueError(f"batch_size must be an integer >= 1, got {batch_size!r}.")
+        if points not in POINT_SOURCES:
+            raise ValueError(f"points must be one of {POINT_SOURCES}, got {points!r}.")
+        if not isinstance(num_points, int) or num_points < 1:
+            raise ValueError(f"num_points must be an integer >= 1, got {num_points!r}.")
+        if not 0.0 <= chance_no_augmentation <= 1.0:
+            raise ValueError(f"chance_no_augmentation must be in [0, 1], got {chance_no_augmentation!r}.")
+        if not (0 < scale_range[0] <= scale_range[1]):
+            raise ValueError(f"scale_range must be (min, max) with 0 < min <= max, got {scale_range!r}.")
+        if rotation_range[0] > rotation_range[1]:
+            raise ValueError(f"rotation_range must be (min, max) with min <= max, got {rotation_range!r}.")
+        if translation_scale_norm <= 0:
+            raise ValueError(f"translation_scale_norm must be > 0, got {translation_scale_norm!r}.")
+        for name in ("class_to_name", "class_labels_to_object_ids", "class_object_ids", "object_models"):
+            if not hasattr(self, name):
+                raise TypeError(f"{type(self).__name__} must set self.{name} before calling Generator.__init__.")
+
+        self.phi = phi
+        self.image_size = image_size or input_size_for_phi(phi)
+        self.batch_size = batch_size
+        self.shuffle = bool(shuffle)
+        self.seed = int(np.random.SeedSequence().entropy % (2**63)) if seed is None else int(seed)
+        self.use_6dof_augmentation = bool(use_6dof_augmentation)
+        self.use_color_augmentation = bool(use_color_augmentation)
+        self.chance_no_augmentation = float(chance_no_augmentation)
+        self.rotation_range = (float(rotation_range[0]), float(rotation_range[1]))
+        self.scale_range = (float(scale_range[0]), float(scale_range[1]))
+        self.color_augmenter = (
+            augmentation.RandAugmentColor(color_num_ops, color_magnitude) if self.use_color_augmentation else None
+        )
+        self.translation_scale_norm = float(translation_scale_norm)
+        self.points = points
+        self.num_points = num_points if points == "mesh" else 8
+        self.loss_model_from = None if loss_model_from is None else int(loss_model_from)
+        self.scale_targets = bool(scale_targets)
+        self.ignore_padding_anchors = bool(ignore_padding_anchors)
+        self.rotation_representation = "axis_angle"
+        self.rotation_parameter = NUM_ROTATION_PARAMETERS
+        self.translation_parameter = NUM_TRANSLATION_PARAMETERS
+        if not hasattr(self, "symmetric_object_ids"):
+            self.symmetric_object_ids = frozenset()
+        self.name_to_class = {name: label for label, name in self.class_to_name.items()}
+
+        # === Anchors ===
+        self.anchor_parameters = DEFAULT_ANCHOR_PARAMETERS
+        self.anchors, self.translation_anchors = anchors_for_shape(
+            (self.image_size, self.image_size), anchor_params=self.anchor_parameters
+        )
+        self.num_anchors = self.anchor_parameters.num_anchors  # per location, as the original
+
+        # === Classes: priors, loss points, evaluation models ===
+        self._build_class_tables()
+
+        # === Order ===
+        self._epoch = 0
+        self._order = self._epoch_order(0)
+
+    # === Class tables ===
+    def _build_class_tables(self):
+        if self.loss_model_from is not None and self.loss_model_from not in self.object_models:
+            raise ValueError(
+                f"loss_model_from={self.loss_model_from} is not an object of this dataset's models; "
+                f"available object ids: {sorted(self.object_models)}."
+            )
+        self.class_to_model_3d_points, self.class_to_model_3d_bboxes = {}, {}
+        self.class_to_model_3d_diameters, self.class_to_symmetric = {}, {}
+        priors, loss_points = [], []
+        for label in range(self.num_classes()):
+            models = [self.object_models[i] for i in self.class_object_ids[label]]
+            if len(models) == 1:
+                cube, diameter, mesh = models[0].cube, models[0].info.diameter, models[0].points
+            else:  # ePose class prior: the average cube of the class's objects
+                cube = np.mean([m.cube for m in models], axis=0)
+                diameter = float(np.mean([m.info.diameter for m in models]))
+                mesh = cube
+            self.class_to_model_3d_points[label] = np.asarray(mesh if mesh is not None else cube, dtype=np.float32)
+            self.class_to_model_3d_bboxes[label] = cube
+            self.class_to_model_3d_diameters[label] = diameter
+            self.class_to_symmetric[label] = all(m.object_id in self.symmetric_object_ids for m in models)
+
+            source = self.object_models[self.loss_model_from] if self.loss_model_from is not None else None
+            if source is not None:
+                prior_cube, prior_mesh = source.cube, source.points
+            else:
+                prior_cube, prior_mesh = cube, (mesh if len(models) == 1 else None)
+            priors.append(prior_cube.max(axis=0) - prior_cube.min(axis=0))
+            if self.points == "cube":
+                loss_points.append(prior_cube.astype(np.float32))
+            else:
+                if prior_mesh is None:
+                    raise ValueError(
+                        f"points='mesh' needs one mesh per class, but class {label} "
+                        f"({self.class_to_name[label]}) joins objects {self.class_object_ids[label]}; "
+                        "use points='cube' (the class-average cube) or loss_model_from=OBJECT_ID."
+                    )
+                loss_points.append(sample_points(prior_mesh, self.num_points))
+        self.class_priors = np.asarray(priors, dtype=np.float64)
+        self.all_3d_model_points_array_for_loss = np.stack(loss_points).astype(np.float32)
+        self.name_to_model_3d_points = {self.class_to_name[k]: v for k, v in self.class_to_model_3d_points.items()}
+        self.name_to_model_3d_bboxes = {self.class_to_name[k]: v for k, v in self.class_to_model_3d_bboxes.items()}
+        self.name_to_model_3d_diameters = {self.class_to_name[k]: v for k, v in self.class_to_model_3d_diameters.items()}
+        self.object_ids_to_class_labels = {
+            object_id: label for label, ids in self.class_object_ids.items() for object_id in ids
+        }
+        # The original's set of symmetric names and ids (the evaluation looks ids up in it).
+        self.symmetric_objects = frozenset(self.symmetric_object_ids) | frozenset(
+            self.object_models[i].name for i in self.symmetric_object_ids if i in self.object_models
+        )
+
+    def instance_annotations(self, object_ids, rotation_matrices, translations, bboxes, camera_matrix):
+        """Builds an annotation dict from per-instance ground truth.
+
+        Args:
+            object_ids: (N,) dataset object ids.
+            rotation_matrices: (N, 3, 3) model -> camera rotations.
+            translations: (N, 3) mm.
+            bboxes: (N, 4) x1 y1 x2 y2, original pixels.
+            camera_matrix: (3, 3) intrinsics.
+        Returns:
+            dict with the keys of the module doc.
+        """
+        num = len(object_ids)
+        annotations = empty_annotations()
+        if num == 0:
+            return annotations
+        object_ids = np.asarray(object_ids, dtype=np.int64)
+        labels = np.array([self.object_ids_to_class_labels[i] for i in object_ids], dtype=np.int64)
+        rotations = np.zeros((num, NUM_ROTATION_PARAMETERS + 2))
+        for n in range(num):
+            rotations[n, :3] = cv2.Rodrigues(np.asarray(rotation_matrices[n], dtype=np.float64))[0].ravel()
+        rotations[:, 3] = [float(i in self.symmetric_object_ids) for i in object_ids]
+        rotations[:, 4] = labels
+        translations = np.asarray(translations, dtype=np.float64).reshape(num, 3)
+        centres = translations @ np.asarray(camera_matrix, dtype=np.float64).T
+        sizes = np.stack([self.object_models[i].info.size for i in object_ids])
+        annotations.update(
+            labels=labels,
+            bboxes=np.asarray(bboxes, dtype=np.float64).reshape(num, 4),
+            rotations=rotations,
+            translations=translations,
+            translations_x_y_2D=centres[:, :2] / centres[:, 2:3],
+            object_ids=object_ids,
+            sizes=sizes,
+            scales=sizes / self.class_priors[labels],
+        )
+        return annotations
+
+    # === Order and PyDataset protocol ===
+    def _epoch_order(self, epoch):
+        order = np.arange(self.size())
+        if self.shuffle:
+            np.random.default_rng((self.seed, 0, epoch)).shuffle(order)
+        return order
+
+    def __len__(self):
+        """Number of batches per epoch (the last one wraps around to stay full)."""
+        return math.ceil(self.size() / self.batch_size)
+
+    def batch_indices(self, index):
+        """Image indices of batch ``index`` in the current epoch."""
+        start = (index % len(self)) * self.batch_size
+        return [int(self._order[k % self.size()]) for k in range(start, start + self.batch_size)]
+
+    def batch_rng(self, index):
+        """The random generator of batch ``index`` in the current epoch."""
+        return np.random.default_rng((self.seed, 1, self._epoch, index % len(self)))
+
+    def __getitem__(self, index):
+        inputs, targets = self.compute_inputs_targets(self.batch_indices(index), rng=self.batch_rng(index))
+        return inputs, targets
+
+    def on_epoch_end(self):
+        """Advances the epoch: a new (seeded) order and new augmentations."""
+        self._epoch += 1
+        self._order = self._epoch_order(self._epoch)
+
+    # === Template ===
+    def compute_inputs_targets(self, group, debug=False, rng=None):
+        """Inputs and targets of the images ``group`` (a list of indices).
+
+        Returns:
+            ``(inputs, targets)``, or with ``debug=True`` ``(inputs, targets,
+            annotations_group)`` (annotations in network-input pixels).
+        """
+        rng = rng if rng is not None else np.random.default_rng()
+        image_group = self.load_image_group(group)
+        mask_group = self.load_mask_group(group)
+        annotations_group = self.load_annotations_group(group)
+        camera_matrix_group = self.load_camera_matrix_group(group)
+        image_group, annotations_group = self.filter_annotations(image_group, annotations_group, group)
+        image_group, annotations_group = self.random_transform_group(
+            image_group, annotations_group, mask_group, camera_matrix_group, rng
+        )
+        image_group, annotations_group = self.preprocess_group(image_group, annotations_group, camera_matrix_group)
+        inputs = self.compute_inputs(image_group, annotations_group)
+        targets = self.compute_targets(image_group, annotations_group)
+        if debug:
+            return inputs, targets, annotations_group
+        return inputs, targets
+
+    def load_image_group(self, group):
+        return [self.load_image(i) for i in group]
+
+    def load_mask_group(self, group):
+        return [self.load_mask(i) for i in group]
+
+    def load_camera_matrix_group(self, group):
+        return [self.load_camera_matrix(i) for i in group]
+
+    def load_annotations_group(self, group):
+        annotations_group = [self.load_annotations(i) for i in group]
+        for i, annotations in zip(group, annotations_group):
+            missing = [key for key in ANNOTATION_KEYS if key not in annotations]
+            if missing:
+                raise KeyError(f"load_annotations({i}) of {type(self).__name__} lacks the keys {missing}.")
+        return annotations_group
+
+    def filter_annotations(self, image_group, annotations_group, group):
+        """Drops (with a warning) boxes that are empty or outside their image."""
+        for n, (image, annotations) in enumerate(zip(image_group, annotations_group)):
+            boxes = annotations["bboxes"]
+            height, width = image.shape[:2]
+            invalid = (
+                (boxes[:, 2] <= boxes[:, 0]) | (boxes[:, 3] <= boxes[:, 1])
+                | (boxes[:, 0] < 0) | (boxes[:, 1] < 0)
+                | (boxes[:, 2] > width) | (boxes[:, 3] > height)
+                | ~np.all(np.isfinite(annotations["translations"]), axis=1)
+            )
+            if invalid.any():
+                warnings.warn(
+                    f"{type(self).__name__}: image {group[n]} (shape {image.shape}) has invalid boxes "
+                    f"{boxes[invalid].tolist()}; dropped.",
+                    stacklevel=2,
+                )
+                annotations_group[n] = select_instances(annotations, ~invalid)
+        return image_group, annotations_group
+
+    def random_transform_group(self, image_group, annotations_group, mask_group, camera_matrix_group, rng=None):
+        rng = rng if rng is not None else np.random.default_rng()
+        for n in range(len(image_group)):
+            image_group[n], annotations_group[n] = self.random_transform_group_entry(
+                image_group[n], annotations_group[n], mask_group[n], camera_matrix_group[n], rng
+            )
+        return image_group, annotations_group
+
+    def random_transform_group_entry(self, image, annotations, mask, camera_matrix, rng=None):
+        """Colour then 6DoF augmentation of one image (skipped with ``chance_no_augmentation``).
+
+        Args:
+            image: (H, W, 3) uint8 RGB. mask: (H, W) uint8. camera_matrix: (3, 3).
+            rng: numpy Generator (None: unseeded).
+        Returns:
+            (image, annotations), annotations in original pixels.
+        """
+        rng = rng if rng is not None else np.random.default_rng()
+        if rng.random() < self.chance_no_augmentation:
+            return image, annotations
+        if self.color_augmenter is not None:
+            image = self.color_augmenter(image, rng)
+        if self.use_6dof_augmentation and len(annotations["labels"]):
+            image, annotations = self.augment_6DoF_image_and_annotations(image, annotations, mask, camera_matrix, rng)
+        return image, annotations
+
+    def augment_6DoF_image_and_annotations(self, image, annotations, mask, camera_matrix, rng):
+        """6DoF augmentation; objects that leave the image are dropped.
+
+        When no object would be left, the image and annotations are returned
+        unchanged (as the original).
+        """
+        angle = rng.uniform(*self.rotation_range)
+        scale = rng.uniform(*self.scale_range)
+        result = augmentation.augment_6dof(
+            image, mask, annotations["rotations"][:, :3], annotations["translations"],
+            self.mask_values(annotations), camera_matrix, angle, scale,
+        )
+        if result is None:
+            return image, annotations
+        annotations = dict(annotations)
+        annotations["rotations"] = annotations["rotations"].copy()
+        annotations["rotations"][:, :3] = result["rotations"]
+        for key in ("translations", "bboxes", "translations_x_y_2D"):
+            annotations[key] = result[key]
+        return result["image"], select_instances(annotations, result["valid"])
+
+    def mask_values(self, annotations):
+        """(N,) grey value of each instance in the mask, or None (any non-zero pixel)."""
+        return None
+
+    def preprocess_group(self, image_group, annotations_group, camera_matrix_group):
+        for n in range(len(image_group)):
+            image_group[n], annotations_group[n] = self.preprocess_group_entry(
+                image_group[n], annotations_group[n], camera_matrix_group[n]
+            )
+        return image_group, annotations_group
+
+    def preprocess_group_entry(self, image, annotations, camera_matrix):
+        """Resizes the image; boxes and 2D centres to network-input pixels.
+
+        Adds ``transformation_targets`` (N, W - 1), ``camera_parameters`` (6,)
+        and ``valid_extent`` (height, width of the resized image, pixels).
+        ``rotations`` stay in radians (the targets hold rotation / pi).
+        """
+        height, width = image.shape[:2]
+        image, scale = self.preprocess_image(image)
+        annotations = dict(annotations)
+        annotations["bboxes"] = annotations["bboxes"] * scale
+        annotations["translations_x_y_2D"] = annotations["translations_x_y_2D"] * scale
+        parts = [annotations["rotations"][:, :3] / math.pi]
+        if self.scale_targets:
+            parts.append(annotations["scales"])
+        parts += [annotations["translations"], annotations["rotations"][:, 3:5]]
+        annotations["transformation_targets"] = np.concatenate(parts, axis=1)
+        annotations["camera_parameters"] = self.get_camera_parameter_input(
+            camera_matrix, scale, self.translation_scale_norm
+        )
+        if self.ignore_padding_anchors:
+            annotations["valid_extent"] = (int(height * scale + 0.5), int(width * scale + 0.5))
+        else:
+            annotations["valid_extent"] = (self.image_size, self.image_size)
+        return image, annotations
+
+    def compute_inputs(self, image_group, annotations_group):
+        images = np.stack(image_group).astype(np.float32)
+        camera = np.stack([a["camera_parameters"] for a in annotations_group]).astype(np.float32)
+        return [images, camera]
+
+    def compute_targets(self, image_group, annotations_group):
+        return anchor_targets(
+            self.anchors,
+            annotations_group,
+            num_classes=self.num_classes(),
+            transformation_width=self.transformation_width,
+            valid_extents=[a["valid_extent"] for a in annotations_group],
+        )
+
+    # === Layout ===
+    @property
+    def transformation_width(self):
+        """W: columns of the ``transformation`` target, anchor state included."""
+        return NUM_ROTATION_PARAMETERS + (3 if self.scale_targets else 0) + NUM_TRANSLATION_PARAMETERS + 3
+
+    def transformation_layout(self):
+        """Column slices of the ``transformation`` target by name."""
+        layout, start = {}, 0
+        names = ["rotation"] + (["scale"] if self.scale_targets else []) + ["translation"]
+        for name in names:
+            layout[name] = slice(start, start + 3)
+            start += 3
+        for name in ("is_symmetric", "class_id", "anchor_state"):
+            layout[name] = slice(start, start + 1)
+            start += 1
+        return layout
+
+    # === The original's public API ===
+    def preprocess_image(self, image):
+        """(S, S, 3) float32 network input and the resize factor of an RGB image."""
+        return _preprocess_image(image, self.phi, self.image_size)
+
+    def get_camera_parameter_input(self, camera_matrix, image_scale, translation_scale_norm):
+        """(6,) float32 ``[fx, fy, cx, cy, translation_scale_norm, image_scale]``."""
+        return camera_parameters(camera_matrix, image_scale, translation_scale_norm)
+
+    def get_translation_scale_norm(self):
+        return self.translation_scale_norm
+
+    def get_all_3d_model_points_array_for_loss(self):
+        """(C, P, 3) float32 loss points per class, mm (P = num_points, or 8 for cubes)."""
+        return self.all_3d_model_points_array_for_loss
+
+    def get_class_priors(self):
+        """(C, 3) float64 prior cube size per class, mm (scale targets divide by it)."""
+        return self.class_priors
+
+    def get_models_3d_points_dict(self, class_idx_as_key=True):
+        """label (or name) -> (N, 3) float32 model points for evaluation, mm.
+
+        The object's mesh; for a class made of several objects, its average cube.
+        """
+        return self.class_to_model_3d_points if class_idx_as_key else self.name_to_model_3d_points
+
+    def get_objects_diameter_dict(self, class_idx_as_key=True):
+        """label (or name) -> model diameter, mm (class average for joined classes)."""
+        return self.class_to_model_3d_diameters if class_idx_as_key else self.name_to_model_3d_diameters
+
+    def get_bbox_3d_dict(self, class_idx_as_key=True):
+        """label (or name) -> (8, 3) bounding cube corners, mm."""
+        return self.class_to_model_3d_bboxes if class_idx_as_key else self.name_to_model_3d_bboxes
+
+    def get_anchors(self):
+        """(A, 4) float32 anchor boxes x1 y1 x2 y2 of the network input, pixels."""
+        return self.anchors
+
+    def get_num_rotation_parameters(self):
+        return self.rotation_parameter
+
+    def get_num_translation_parameters(self):
+        return self.translation_parameter
+
+    def is_symmetric_object(self, name_or_object_id):
+        """Whether an object (dataset id or name) is symmetric."""
+        return name_or_object_id in self.symmetric_objects
+
+    def num_classes(self):
+        return len(self.class_to_name)
+
+    def has_label(self, label):
+        return label in self.class_to_name
+
+    def has_name(self, name):
+        return name in self.name_to_class
+
+    def name_to_label(self, name):
+        return self.name_to_class[name]
+
+    def label_to_name(self, label):
+        return self.class_to_name[label]
+
+    def image_aspect_ratio(self, image_index):
+        height, width = self.load_image(image_index).shape[:2]
+        return width / height
+
+    @staticmethod
+    def axis_angle_to_rotation_mat(rotation_vector):
+        return cv2.Rodrigues(np.asarray(rotation_vector, dtype=np.float64).reshape(3, 1))[0]
+
+    @staticmethod
+    def rotation_mat_to_axis_angle(rotation_matrix):
+        return cv2.Rodrigues(np.asarray(rotation_matrix, dtype=np.float64).reshape(3, 3))[0].ravel()
+
+    @staticmethod
+    def project_points_3D_to_2D(points_3D, rotation_vector, translation_vector, camera_matrix):
+        return augmentation.project_points(points_3D, rotation_vector, translation_vector, camera_matrix)
+
+    # === Loading hooks (datasets override these) ===
+    def size(self):
+        raise NotImplementedError(f"{type(self).__name__} must implement size().")
+
+    def load_image(self, image_index):
+        """(H, W, 3) uint8 RGB image."""
+        raise NotImplementedError(f"{type(self).__name__} must implement load_image().")
+
+    def load_mask(self, image_index):
+        """(H, W) uint8 mask."""
+        raise NotImplementedError(f"{type(self).__name__} must implement load_mask().")
+
+    def load_annotations(self, image_index):
+        """Annotation dict (module doc), a copy the pipeline may change."""
+        raise NotImplementedError(f"{type(self).__name__} must implement load_annotations().")
+
+    def load_camera_matrix(self, image_index):
+        """(3, 3) float64 intrinsics, pixels."""
+        raise NotImplementedError(f"{type(self).__name__} must implement load_camera_matrix().")
+
+
+def copy_annotations(annotations):
+    """A deep copy of an annotation dict."""
+    return copy.deepcopy(annotations)
