@@ -199,6 +199,24 @@ def diameter(vertices: np.ndarray) -> float:
     return float(np.sqrt(best))
 
 
+def decimated(mesh: Mesh, cells: int = 24) -> Mesh:
+    """A coarse copy of the mesh by vertex clustering (for silhouettes, not for models).
+
+    Vertices are snapped to a grid of ``cells`` steps across the largest bounding-box side and
+    merged; triangles that collapse are dropped. The outline moves by at most one step.
+    """
+    low = mesh.vertices.min(axis=0)
+    step = max(float((mesh.vertices.max(axis=0) - low).max()) / cells, 1e-12)
+    keys = np.floor((mesh.vertices - low) / step).astype(np.int64)
+    _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    faces = inverse.reshape(-1)[mesh.faces]
+    keep = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
+    faces = np.unique(np.sort(faces[keep], axis=1), axis=0)
+    if len(faces) == 0:
+        return mesh
+    return Mesh(mesh.vertices[first], faces)
+
+
 def model_info(vertices: np.ndarray) -> dict:
     """The models_info.yml entry of a model with vertices (N, 3) in mm.
 

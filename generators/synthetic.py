@@ -209,6 +209,7 @@ class PreparedObject:
     render_file: str
     render_scale: float
     render_offset: tuple
+    outline: meshes.Mesh = None  # a coarse copy of mesh for silhouette areas
 
     @property
     def radius_mm(self) -> float:
@@ -244,7 +245,8 @@ def prepare_object(spec: ObjectSpec, work_dir: pathlib.Path) -> PreparedObject:
         render_path = work_dir / f"render_obj_{spec.obj_id:02d}.obj"
         meshes.write_obj(render_path, mesh)
         render_file, render_scale, offset = str(render_path), 0.001, (0.0, 0.0, 0.0)
-    return PreparedObject(spec, mesh, meshes.model_info(mesh.vertices), render_file, render_scale, offset)
+    return PreparedObject(spec, mesh, meshes.model_info(mesh.vertices), render_file, render_scale, offset,
+                          meshes.decimated(mesh))
 
 
 # === Camera geometry ===
@@ -592,7 +594,7 @@ def visible_fraction(rendered, placement: Placement, spec: DatasetSpec) -> float
     visible = int(np.count_nonzero(rendered["segmentation"] == placement.body))
     if visible == 0:
         return 0.0
-    full = silhouette_area(placement.obj.mesh, placement.R, placement.t, spec.camera_K, spec.width, spec.height)
+    full = silhouette_area(placement.obj.outline, placement.R, placement.t, spec.camera_K, spec.width, spec.height)
     return visible / max(full, 1)
 
 
