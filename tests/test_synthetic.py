@@ -361,3 +361,18 @@ def test_default_cache_dir(monkeypatch, tmp_path):
         assert default_data.cache_dir() == tmp_path / "xdg" / "efficientpose"
     assert default_data.cache_dir().name == "efficientpose"
     assert default_data.DEFAULT_SPEC.num_images * len(default_data.DEFAULT_SPEC.objects) >= 1000
+
+
+# === The readers accept what the writer makes ===
+
+
+def test_readers_load_synthetic_datasets(linemod_dataset, occlusion_dataset):
+    linemod = pytest.importorskip("generators.linemod")
+    occlusion = pytest.importorskip("generators.occlusion")
+    reader = linemod.LinemodGenerator(linemod_dataset, 11, train=True, phi=0, batch_size=1)
+    assert reader.size() == 3
+    annotations = reader.load_annotations(0)
+    assert annotations["rotations"][0, 3] == 1.0  # object 11 is symmetric
+    reader = occlusion.OcclusionGenerator(occlusion_dataset, train=False, phi=0, batch_size=1)
+    assert reader.size() == 1
+    assert len(reader.load_annotations(0)["labels"]) >= 1
