@@ -1,0 +1,191 @@
+"""KITTI: label and calib files, poses, difficulty, 3D IoU, AP|R40, the generator."""
+
+import math
+
+import numpy as np
+import pytest
+
+from eval import kitti as kitti_eval
+from generators import boxes3d
+from generators import kitti
+from tests import _driving_fixtures as fx
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    return fx.write_kitti(tmp_path_factory.mktemp("kitti"))
+
+
+# === 3D IoU of hand-made pairs: (x, y, z, h, w, l, rotation_y) ===
+
+CAR = np.array([1.0, 1.5, 20.0, 1.5, 1.6, 4.0, 0.3])
+
+
+def test_iou_identical_and_disjoint():
+    assert kitti_eval.box3d_iou(CAR, CAR) == pytest.approx(1.0)
+    far = CAR + [10.0, 0, 0, 0, 0, 0, 0]
+    assert kitti_eval.box3d_iou(CAR, far) == 0.0
+    above = CAR - [0, 1.5, 0, 0, 0, 0, 0]  # spans y 0..-1.5 above the first's 0..1.5: touching only
+    assert kitti_eval.box3d_iou(CAR, above) == 0.0
+
+
+def test_iou_half_shifted_is_one_third():
+    # Shift by l/2 along the box's own length axis (camera x turned by rotation_y).
+    ry = CAR[6]
+    along = CAR + [2.0 * math.cos(ry), 0, -2.0 * math.sin(ry), 0, 0, 0, 0]
+    assert kitti_eval.box3d_iou(CAR, along) == pytest.approx(1 / 3)
+    lifted = CAR - [0, 0.75, 0, 0, 0, 0, 0]  # half the height
+    assert kitti_eval.box3d_iou(CAR, lifted) == pytest.approx(1 / 3)
+
+
+def test_iou_square_footprint_turned_90_degrees_is_identical():
+    square = np.array([0.0, 1.0, 10.0, 1.0, 2.0, 2.0, 0.0])
+    turned = square + [0, 0, 0, 0, 0, 0, math.pi / 2]
+    assert kitti_eval.box3d_iou(square, turned) == pytest.approx(1.0)
+    # 45 degrees: the octagon shared by two 2 x 2 squares has area 8 (sqrt 2 - 1).
+    diagonal = square + [0, 0, 0, 0, 0, 0, math.pi / 4]
+    shared = 8 * (math.sqrt(2) - 1)
+    assert kitti_eval.box3d_iou(square, diagonal) == pytest.approx(shared / (8 - shared))
+    np.testing.assert_allclose(kitti_eval.box3d_iou_matrix([square, CAR], [square]), [[1.0], [0.0]])
+
+
+# === AP|R40 ===
+
+def _gt(boxes, names=None):
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
+    n = len(boxes)
+    return {
+        "name": np.array(names or ["Car"] * n, dtype=object),
+        "bbox": np.tile([0.0, 0.0, 50.0, 60.0], (n, 1)),  # 60 px high: easy
+        "truncated": np.zeros(n), "occluded": np.zeros(n, dtype=int),
+        "location": boxes[:, :3], "dimensions": boxes[:, 3:6], "rotation_y": boxes[:, 6],
+    }
+
+
+def _pred(boxes, scores, names=None):
+    objects = _gt(boxes, names)
+    objects["score"] = np.asarray(scores, dtype=np.float64)
+    return objects
+
+
+def test_ap_on_a_toy_set():
+    car_a, car_b, car_c = CAR, CAR + [5, 0, 0, 0, 0, 0, 0], CAR + [0, 0, 10, 0, 0, 0, 0]
+    ground_truth = [_gt([car_a, car_b]), _gt([car_c])]
+    # Two hits (0.9, 0.8), one false positive scored higher (0.95), car_b missed.
+    predictions = [_pred([car_a, car_a + [30, 0, 0, 0, 0, 0, 0]], [0.9, 0.95]), _pred([car_c], [0.8])]
+    result = kitti_eval.evaluate_kitti(predictions, ground_truth, classes=("Car",))
+    # Points (recall 1/3, precision 1/2) and (2/3, 2/3): recalls 1/40..26/40 get 2/3.
+    assert result["ap_3d"]["Car"]["moderate"] == pytest.approx(26 / 40 * 2 / 3 * 100)
+    assert result["num_ground_truth"]["Car"] == {"easy": 3, "moderate": 3, "hard": 3}
+    perfect = kitti_eval.evaluate_kitti(
+        {"a": _pred([car_a, car_b], [0.9, 0.7]), "b": _pred([car_c], [0.8])},
+        {"a": ground_truth[0], "b": ground_truth[1]},
+        classes=("Car",),
+    )
+    assert perfect["ap_3d"]["Car"]["easy"] == pytest.approx(100.0)
+    assert perfect["mean_ap_3d"]["hard"] == pytest.approx(100.0)
+
+
+def test_ap_ignores_neighbour_classes_and_hard_boxes():
+    ground_truth = [_gt([CAR, CAR + [8, 0, 0, 0, 0, 0, 0]], names=["Car", "Van"])]
+    ground_truth[0]["occluded"][0] = 2  # the car is hard only
+    predictions = [_pred([CAR, CAR + [8, 0, 0, 0, 0, 0, 0]], [0.9, 0.8])]
+    result = kitti_eval.evaluate_kitti(predictions, ground_truth, classes=("Car", "Pedestrian"))
+    assert math.isnan(result["ap_3d"]["Car"]["easy"])  # no easy car: NaN, the van is no FP
+    assert result["ap_3d"]["Car"]["hard"] == pytest.approx(100.0)
+    assert math.isnan(result["ap_3d"]["Pedestrian"]["hard"])
+    assert result["mean_ap_3d"]["hard"] == pytest.approx(100.0)
+    # A loose detection: IoU 1/3 misses Car's 0.7 but a 0.3 threshold takes it.
+    ry = CAR[6]
+    shifted = _pred([CAR + [2 * math.cos(ry), 0, -2 * math.sin(ry), 0, 0, 0, 0]], [0.5])
+    gt = [_gt([CAR])]
+    assert kitti_eval.evaluate_kitti([shifted], gt, classes=("Car",))["ap_3d"]["Car"]["easy"] == 0.0
+    loose = kitti_eval.evaluate_kitti([shifted], gt, classes=("Car",), min_overlaps={"Car": 0.3})
+    assert loose["ap_3d"]["Car"]["easy"] == pytest.approx(100.0)
+
+
+def test_difficulty_levels():
+    levels = kitti_eval.difficulty_levels([50, 30, 30, 50, 20], [0, 1, 2, 3, 0], [0.0, 0.2, 0.45, 0.0, 0.0])
+    assert levels.tolist() == [0, 1, 2, -1, -1]
+
+
+# === Files ===
+
+def test_malformed_label_line_names_file_and_line(tmp_path):
+    path = tmp_path / "000007.txt"
+    path.write_text(fx.KITTI_LABELS["000001"][0] + "\nCar 0.0 0 0.0 1 2 3 4 1.5 1.6\n")
+    with pytest.raises(ValueError, match=r"000007\.txt, line 2: a KITTI label line has 15 fields"):
+        kitti.read_label_file(path)
+    path.write_text("Car 0.0 zero 0.0 1 2 3 4 1.5 1.6 4.0 1 1 10 0\n")
+    with pytest.raises(ValueError, match=r"000007\.txt, line 1"):
+        kitti.read_label_file(path)
+    with pytest.raises(FileNotFoundError, match="000008.txt"):
+        kitti.read_label_file(tmp_path / "000008.txt")
+    calib = tmp_path / "calib.txt"
+    calib.write_text("P0: 1 2 3\n")
+    with pytest.raises(ValueError, match=r"calib\.txt: needs a line 'P2:'"):
+        kitti.read_calib_file(calib)
+
+
+def test_splits(root):
+    assert kitti.split_ids(root, "train") == ("training", ["000000", "000001"])
+    assert kitti.split_ids(root, "training")[1] == ["000000", "000001", "000002"]
+    assert kitti.split_ids(root, [2]) == ("training", ["000002"])
+    with pytest.raises(FileNotFoundError, match="trainval.txt"):
+        kitti.split_ids(root, "trainval")
+
+
+# === Poses (hand-computed) ===
+
+def test_frame_annotations_centre_corners_and_counts(root):
+    objects = kitti.read_label_file(root / "training" / "label_2" / "000000.txt")
+    result = kitti.frame_annotations(objects, fx.KITTI_P2, fx.KITTI_IMAGE_SIZE)
+    assert result["counts"] == {"dontcare": 1, "class": 1, "difficulty": 1, "behind_camera": 0, "kept": 3}
+    a = result["annotations"]
+    assert a["labels"].tolist() == [0, 1, 2] and a["difficulty"].tolist() == [0, 1, 2]
+    # Car: bottom centre (1, 1.5, 20), h 1.5 -> centre (1, 0.75, 20) + camera offset (0.06, 0, 0).
+    np.testing.assert_allclose(a["translations"][0], [1.06, 0.75, 20.0], atol=1e-9)
+    # Projecting with K equals projecting the rectified point with P2: (2742, 1525, 20) / 20.
+    np.testing.assert_allclose(a["translations_x_y_2D"][0], [137.1, 76.25], atol=1e-9)
+    np.testing.assert_allclose(a["sizes"][0], [4.0, 1.5, 1.6])  # (l, h, w)
+    np.testing.assert_allclose(boxes3d.axis_angle_to_matrix(a["rotations"][0]), boxes3d.rotation_y(0.3), atol=1e-9)
+    # Corner 0 = (l/2, h/2, w/2) turned by 0.3 about y: bottom face, front-right.
+    c, s = math.cos(0.3), math.sin(0.3)
+    expected = np.array([1.06 + 2 * c + 0.8 * s, 0.75 + 0.75, 20.0 - 2 * s + 0.8 * c])
+    np.testing.assert_allclose(a["corners"][0, 0], expected, atol=1e-9)
+    location = kitti.camera_centre_to_location(a["translations"][:1], a["dimensions"][:1], [0.06, 0, 0])
+    np.testing.assert_allclose(location[0], [1.0, 1.5, 20.0], atol=1e-9)
+    easy_only = kitti.frame_annotations(objects, fx.KITTI_P2, fx.KITTI_IMAGE_SIZE, max_difficulty="easy")
+    assert easy_only["counts"]["kept"] == 1 and easy_only["counts"]["difficulty"] == 3
+
+
+# === The generator ===
+
+def test_generator(root, capsys):
+    generator = kitti.KittiGenerator(root, split="train", image_size=128, shuffle=False, seed=0)
+    assert "kept 4 of 7 label boxes" in capsys.readouterr().out
+    assert generator.size() == 2 and generator.num_classes() == 3
+    assert generator.drop_counts == {"dontcare": 1, "class": 1, "difficulty": 1, "behind_camera": 0, "kept": 4}
+    # Car prior: the mean of (4, 1.5, 1.6) and (3.9, 1.4, 1.7), (l, h, w).
+    np.testing.assert_allclose(generator.get_class_priors()[0], [3.95, 1.45, 1.65])
+    np.testing.assert_allclose(generator.load_camera_matrix(1), np.array(fx.KITTI_P2)[:, :3])
+    assert generator.load_image(0).shape == (100, 200, 3)
+    annotations = generator.load_annotations(0)
+    assert annotations["rotations"].shape == (3, 5)
+    (images, camera), targets = generator[0]
+    assert images.shape == (1, 128, 128, 3) and camera[0, 4] == pytest.approx(10.0)
+    assert targets["transformation"].shape[-1] == 9
+    with pytest.raises(ValueError, match="'testing' has no labels"):
+        kitti.KittiGenerator(root, split="testing", verbose=False)
+    with pytest.raises(ValueError, match="Unknown or non-object KITTI classes \\['Bus'\\]"):
+        kitti.KittiGenerator(root, split="train", classes=("Car", "Bus"), verbose=False)
+
+
+def test_ground_truth_evaluates_against_itself(root):
+    generator = kitti.KittiGenerator(root, split="training", verbose=False, image_size=128)
+    predictions = [dict(objects, score=np.ones(len(objects["name"]))) for objects in generator.ground_truth]
+    result = kitti_eval.evaluate_kitti(predictions, generator.ground_truth)
+    assert result["ap_3d"]["Car"]["easy"] == pytest.approx(100.0)
+    assert result["ap_3d"]["Pedestrian"]["moderate"] == pytest.approx(100.0)
+    assert result["ap_3d"]["Cyclist"]["hard"] == pytest.approx(100.0)
+    assert math.isnan(result["ap_3d"]["Cyclist"]["easy"])
