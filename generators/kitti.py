@@ -295,6 +295,61 @@ def frame_annotations(objects, projection, image_size, class_names=DEFAULT_CLASS
     return {"annotations": annotations, "counts": counts}
 
 
+def poses_to_objects(labels, scores, rotations, translations, sizes, class_names, camera_offset,
+                     units_per_metre=1.0, bboxes=None):
+    """Predicted poses (the generator's conventions) -> KITTI object arrays.
+
+    Args:
+        labels: (N,) class labels; scores: (N,).
+        rotations: (N, 3) axis-angle, radians (only the turn about y is kept).
+        translations: (N, 3) cube centres in camera 2's frame, dataset units.
+        sizes: (N, 3) (l, h, w) along the object axes, dataset units.
+        class_names: label -> KITTI type.
+        camera_offset: (3,) ``b`` of ``split_projection(P2)``, metres.
+        units_per_metre: the generator's unit.
+        bboxes: optional (N, 4) 2D boxes, pixels.
+    Returns:
+        dict as ``read_label_file`` returns (``name``, ``location`` bottom
+        centre m, ``dimensions`` (h, w, l) m, ``rotation_y``, ``score``, ...),
+        ready for ``eval.kitti.evaluate_kitti``.
+    """
+    labels = np.asarray(labels, dtype=np.int64).reshape(-1)
+    n = len(labels)
+    sizes_m = np.asarray(sizes, dtype=np.float64).reshape(n, 3) / units_per_metre
+    dimensions = sizes_m[:, [1, 2, 0]]
+    centres = np.asarray(translations, dtype=np.float64).reshape(n, 3) / units_per_metre
+    rotation_y = boxes3d.yaw_of_matrix_y(boxes3d.axis_angle_to_matrix(np.asarray(rotations).reshape(n, 3)))
+    objects = {
+        "name": np.array([class_names[label] for label in labels], dtype=object),
+        "truncated": np.zeros(n),
+        "occluded": np.zeros(n, dtype=np.int64),
+        "alpha": rotation_y - np.arctan2(centres[:, 0], centres[:, 2]),
+        "dimensions": dimensions,
+        "location": camera_centre_to_location(centres, dimensions, camera_offset),
+        "rotation_y": rotation_y,
+        "score": np.asarray(scores, dtype=np.float64).reshape(n),
+    }
+    if bboxes is not None:
+        objects["bbox"] = np.asarray(bboxes, dtype=np.float64).reshape(n, 4)
+    return objects
+
+
+def read_label_dir(folder, ids):
+    """``read_label_file`` of ``<folder>/<id>.txt`` for each id -> dict id -> objects.
+
+    A missing file is an image without detections (KITTI's result folders
+    may omit them) only when ``folder`` exists; a missing folder raises.
+    """
+    folder = pathlib.Path(folder)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"KITTI label folder {folder} does not exist.")
+    out = {}
+    for image_id in ids:
+        path = folder / f"{image_id}.txt"
+        out[image_id] = read_label_file(path) if path.is_file() else stack_objects([])
+    return out
+
+
 @dataclasses.dataclass
 class KittiImage:
     """One image of a split: its files and calibration.

@@ -133,6 +133,8 @@ def test_splits(root):
     assert kitti.split_ids(root, [2]) == ("training", ["000002"])
     with pytest.raises(FileNotFoundError, match="trainval.txt"):
         kitti.split_ids(root, "trainval")
+    labels = kitti.read_label_dir(root / "training" / "label_2", ["000001", "000099"])
+    assert labels["000001"]["name"].tolist() == ["Car"] and len(labels["000099"]["name"]) == 0
 
 
 # === Poses (hand-computed) ===
@@ -155,6 +157,13 @@ def test_frame_annotations_centre_corners_and_counts(root):
     np.testing.assert_allclose(a["corners"][0, 0], expected, atol=1e-9)
     location = kitti.camera_centre_to_location(a["translations"][:1], a["dimensions"][:1], [0.06, 0, 0])
     np.testing.assert_allclose(location[0], [1.0, 1.5, 20.0], atol=1e-9)
+    back = kitti.poses_to_objects(a["labels"], np.ones(3), a["rotations"], a["translations"] * 1000,
+                                  a["sizes"] * 1000, kitti.DEFAULT_CLASSES, [0.06, 0, 0], units_per_metre=1000)
+    keep = [0, 1, 2]
+    np.testing.assert_allclose(back["location"], objects["location"][keep], atol=1e-9)
+    np.testing.assert_allclose(back["dimensions"], objects["dimensions"][keep], atol=1e-9)
+    np.testing.assert_allclose(back["rotation_y"], objects["rotation_y"][keep], atol=1e-9)
+    assert back["name"].tolist() == ["Car", "Pedestrian", "Cyclist"]
     easy_only = kitti.frame_annotations(objects, fx.KITTI_P2, fx.KITTI_IMAGE_SIZE, max_difficulty="easy")
     assert easy_only["counts"]["kept"] == 1 and easy_only["counts"]["difficulty"] == 3
 
