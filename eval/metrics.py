@@ -33,6 +33,10 @@ ROTATION_TOLERANCE = 1e-4
 # (bounds the temporary arrays to about CHUNK_POINTS x 3 float64 values).
 CHUNK_POINTS = 2_000_000
 
+# Leaf size of the ADD-S KD-trees (measured faster than scipy's default 16 for
+# queries a few mm off a model surface).
+KDTREE_LEAF_SIZE = 48
+
 
 # === Input checks ===
 
@@ -148,11 +152,29 @@ def transform_points(points, R, t, scale=None):
     return out if batched else out[0]
 
 
+def _linear(R, scale):
+    """(M, 3, 3) matrices R @ diag(scale): the scale folded into the rotation."""
+    return R if scale is None else R * scale[:, None, :]
+
+
+def _apply(points, A, b):
+    """(P, 3) points, (M, 3, 3) matrices, (M, 3) offsets -> (M, P, 3) ``A x + b``.
+
+    One matrix product (P, 3) @ (3, 3M) for all M maps.
+    """
+    stacked = np.swapaxes(A, 1, 2).transpose(1, 0, 2).reshape(3, -1)
+    mapped = (points @ stacked).reshape(points.shape[0], A.shape[0], 3).transpose(1, 0, 2)
+    return mapped + b[:, None, :]
+
+
 def _transform(points, R, t, scale):
     """Unchecked core: (P, 3), (M, 3, 3), (M, 3), (M, 3) or None -> (M, P, 3)."""
-    if scale is None:
-        return np.einsum("mij,pj->mpi", R, points) + t[:, None, :]
-    return np.einsum("mij,mpj->mpi", R, points[None] * scale[:, None, :]) + t[:, None, :]
+    return _apply(points, _linear(R, scale), t)
+
+
+def _row_norms(vectors):
+    """(..., 3) -> (...) Euclidean norms."""
+    return np.sqrt(np.einsum("...i,...i->...", vectors, vectors))
 
 
 # === Axis-angle helpers ===
@@ -219,11 +241,12 @@ def add(R_pred, t_pred, R_gt, t_gt, points, scale=None, scale_gt=None):
     """
     pts = _as_points(points)
     R_p, t_p, R_g, t_g, s_p, s_g, batched = _pose_batch(R_pred, t_pred, R_gt, t_gt, scale, scale_gt)
+    # pred - gt = (R_pred S_pred - R_gt S_gt) x + (t_pred - t_gt): one map per pose.
+    difference = _linear(R_p, s_p) - _linear(R_g, s_g)
+    offset = t_p - t_g
     out = np.empty(R_p.shape[0])
     for part in _chunks(R_p.shape[0], pts.shape[0]):
-        pred = _transform(pts, R_p[part], t_p[part], None if s_p is None else s_p[part])
-        gt = _transform(pts, R_g[part], t_g[part], None if s_g is None else s_g[part])
-        out[part] = np.linalg.norm(pred - gt, axis=-1).mean(axis=1)
+        out[part] = _row_norms(_apply(pts, difference[part], offset[part])).mean(axis=1)
     return _result(out, batched)
 
 
@@ -250,20 +273,29 @@ def add_s(R_pred, t_pred, R_gt, t_gt, points, scale=None, scale_gt=None, workers
     R_p, t_p, R_g, t_g, s_p, s_g, batched = _pose_batch(R_pred, t_pred, R_gt, t_gt, scale, scale_gt)
     count = R_p.shape[0]
     out = np.empty(count)
-    shared_tree = cKDTree(pts) if s_p is None else None
+    # Ground-truth points in the predicted object's model frame:
+    # R_pred^T (R_gt S_gt x + t_gt - t_pred), one map per pose.
+    R_p_T = np.swapaxes(R_p, 1, 2)
+    to_local = R_p_T @ _linear(R_g, s_g)
+    offset = np.einsum("mij,mj->mi", R_p_T, t_g - t_p)
+    shared_tree = _tree(pts) if s_p is None else None
     for part in _chunks(count, pts.shape[0]):
-        gt = _transform(pts, R_g[part], t_g[part], None if s_g is None else s_g[part])
-        # Ground-truth points in the predicted object's (scaled) model frame.
-        local = np.einsum("mji,mpj->mpi", R_p[part], gt - t_p[part][:, None, :])
         if shared_tree is not None:
+            # Queries in the tree's leaf order (their mean does not depend on it) run faster.
+            local = _apply(pts[shared_tree.indices], to_local[part], offset[part])
             distances, _ = shared_tree.query(local.reshape(-1, 3), k=1, workers=workers)
             out[part] = distances.reshape(local.shape[:2]).mean(axis=1)
             continue
-        for k, index in enumerate(range(part.start, part.stop)):
-            tree = cKDTree(pts * s_p[index])
-            distances, _ = tree.query(local[k], k=1, workers=workers)
+        for index in range(part.start, part.stop):
+            tree = _tree(pts * s_p[index])
+            local = _apply(pts[tree.indices], to_local[index : index + 1], offset[index : index + 1])[0]
+            distances, _ = tree.query(local, k=1, workers=workers)
             out[index] = distances.mean()
     return _result(out, batched)
+
+
+def _tree(points):
+    return cKDTree(points, leafsize=KDTREE_LEAF_SIZE)
 
 
 def add_s_brute_force(R_pred, t_pred, R_gt, t_gt, points, scale=None, scale_gt=None):
@@ -358,11 +390,16 @@ def projection_error_2d(R_pred, t_pred, R_gt, t_gt, points, camera_matrix, scale
             f"camera_matrix must be a finite (3, 3) matrix or ({count}, 3, 3), one per pose, "
             f"got an array of shape {np.shape(camera_matrix)}."
         )
+    # K (R S x + t) = (K R S) x + K t: homogeneous pixels in one map per pose.
+    maps = {side: (K @ _linear(R, sc), np.einsum("mij,mj->mi", K, t))
+            for side, (R, t, sc) in {"pred": (R_p, t_p, s_p), "gt": (R_g, t_g, s_g)}.items()}
     out = np.empty(count)
     for part in _chunks(count, pts.shape[0]):
-        pred = _project(_transform(pts, R_p[part], t_p[part], None if s_p is None else s_p[part]), K[part])
-        gt = _project(_transform(pts, R_g[part], t_g[part], None if s_g is None else s_g[part]), K[part])
-        out[part] = np.linalg.norm(pred - gt, axis=-1).mean(axis=1)
+        pixels = {}
+        for side, (A, b) in maps.items():
+            homogeneous = _apply(pts, A[part], b[part])
+            pixels[side] = homogeneous[..., :2] / homogeneous[..., 2:3]
+        out[part] = _row_norms(pixels["pred"] - pixels["gt"]).mean(axis=1)
     return _result(out, batched)
 
 
