@@ -1,0 +1,26 @@
+"""Benchmarks of ePose for Keras 3; each prints medians and ratios to a baseline measured in the same run.
+
+    python benchmark.py model        # prediction latency vs keras.applications.EfficientNetB0
+"""
+
+import sys
+
+BENCHMARKS = {
+    "model": "benchmarks.bench_model",
+}
+
+
+def main(argv=None):
+    import importlib
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] not in BENCHMARKS:
+        print(f"usage: python benchmark.py {{{'|'.join(BENCHMARKS)}}} [options]", file=sys.stderr)
+        return 2
+    module = importlib.import_module(BENCHMARKS[argv[0]])
+    module.main(argv[1:])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,29 @@
+"""Small timing helpers shared by the benchmarks."""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+
+def time_calls(fn, runs=15, warmup=3):
+    """Calls ``fn`` ``warmup`` times, then ``runs`` times; returns seconds per call.
+
+    Returns:
+        dict with ``median``, ``min``, ``max`` (seconds) and ``runs``.
+    """
+    for _ in range(warmup):
+        fn()
+    samples = []
+    for _ in range(runs):
+        start = time.perf_counter()
+        fn()
+        samples.append(time.perf_counter() - start)
+    return {"median": statistics.median(samples), "min": min(samples), "max": max(samples), "runs": runs}
+
+
+def format_row(name, stats, baseline=None):
+    """One line: name, median/min/max in ms and the ratio of medians to ``baseline``."""
+    ratio = f"{stats['median'] / baseline['median']:6.2f}x" if baseline else "   base"
+    return (f"{name:<44} median {stats['median'] * 1e3:8.1f} ms  min {stats['min'] * 1e3:8.1f}  "
+            f"max {stats['max'] * 1e3:8.1f}  {ratio}")
