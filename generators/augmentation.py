@@ -9,8 +9,14 @@ rotated by ``angle`` degrees about the principal point (cx, cy) and scaled by
 is prepended to each object's rotation, the translation is rotated likewise
 and its depth divided by ``scale``. 2D boxes are recomputed from the warped
 mask; an object with no mask pixel left is dropped. (Dividing tz by the zoom
-ignores the object's own depth extent, an approximation of the original that
-is below a pixel for objects far from the camera compared to their size.)
+ignores the object's own depth extent, below a pixel for objects far from the
+camera compared to their size.) Unlike the original, which divides only tz by
+the zoom, the object moves along the ray of its zoomed centre and turns with
+it (``zoom_pose``), so that its pose matches its zoomed appearance also near
+the image border; ``view_correction=False`` restores the original rule. A zoom
+of the image is affine, which no rigid motion reproduces exactly away from the
+principal point: boxes of objects near the border drift by about 2 px at a
+10% zoom (either rule); the in-plane rotation is exact everywhere.
 """
 
 from __future__ import annotations
@@ -71,7 +77,44 @@ def image_warp(camera_matrix, angle, scale):
     return np.concatenate([linear, (centre - linear @ centre)[:, None]], axis=1)
 
 
-def augment_6dof(image, mask, rotations, translations, mask_values, camera_matrix, angle, scale):
+def rotation_between(a, b):
+    """(3, 3) smallest rotation taking direction ``a`` to direction ``b``."""
+    a = np.asarray(a, dtype=np.float64) / np.linalg.norm(a)
+    b = np.asarray(b, dtype=np.float64) / np.linalg.norm(b)
+    axis = np.cross(a, b)
+    sine = np.linalg.norm(axis)
+    if sine < 1e-12:
+        return np.eye(3)
+    angle = math.atan2(sine, float(a @ b))
+    return cv2.Rodrigues(axis / sine * angle)[0]
+
+
+def zoom_pose(R, t, camera_matrix, scale):
+    """The pose that shows an object as a zoom of the image by ``scale`` about (cx, cy) does.
+
+    The object moves along the ray of its zoomed centre pixel to ``|t| / scale``
+    and turns with that ray, so that it is seen from the same direction as
+    before: its apparent size grows by ``scale`` and its view does not change.
+    (Dividing only tz, as the original, keeps tx, ty and so views the object
+    more obliquely: off by a few degrees, and by pixels, near the image
+    border.)
+
+    Args:
+        R: (3, 3) rotation, t: (3,) translation (mm), camera_matrix: (3, 3).
+    Returns:
+        (R', t').
+    """
+    K = np.asarray(camera_matrix, dtype=np.float64)
+    centre = K @ t
+    pixel = centre[:2] / centre[2]
+    zoomed = K[:2, 2] + scale * (pixel - K[:2, 2])
+    ray = np.linalg.solve(K, np.array([zoomed[0], zoomed[1], 1.0]))
+    new_t = ray / np.linalg.norm(ray) * (np.linalg.norm(t) / scale)
+    return rotation_between(t, new_t) @ R, new_t
+
+
+def augment_6dof(image, mask, rotations, translations, mask_values, camera_matrix, angle, scale,
+                 view_correction=True):
     """Rotates and scales an image about its principal point, with its poses.
 
     Args:
@@ -83,6 +126,9 @@ def augment_6dof(image, mask, rotations, translations, mask_values, camera_matri
         camera_matrix: (3, 3) intrinsics, pixels.
         angle: float. In-plane rotation, degrees (counter-clockwise about +z).
         scale: float. Zoom factor (> 1 brings objects closer).
+        view_correction: bool. Move each object along its zoomed ray and turn
+            it with the ray (``zoom_pose``); False: divide tz by ``scale``
+            only, as the original.
     Returns:
         None when no object is left in the image; otherwise a dict with
         ``image`` (H, W, 3) uint8, ``mask`` (H, W) uint8 (nearest-neighbour
@@ -118,9 +164,13 @@ def augment_6dof(image, mask, rotations, translations, mask_values, camera_matri
         if box is None:
             continue
         R, _ = cv2.Rodrigues(np.asarray(rotations[i], dtype=np.float64).reshape(3, 1))
-        rotation_vector, _ = cv2.Rodrigues(R_z @ R)
+        R = R_z @ R
         t = R_z @ np.asarray(translations[i], dtype=np.float64)
-        t[2] /= scale
+        if view_correction:
+            R, t = zoom_pose(R, t, K, scale)
+        else:  # the original: the depth alone shrinks
+            t[2] /= scale
+        rotation_vector, _ = cv2.Rodrigues(R)
         out["rotations"][i] = rotation_vector.ravel()
         out["translations"][i] = t
         out["bboxes"][i] = box

@@ -176,6 +176,8 @@ class Generator(keras.utils.PyDataset):
         scale_range: (min, max) 6DoF zoom factor.
         color_num_ops: (min, max) colour operations per image.
         color_magnitude: (min, max) colour magnitude (0-30 scale).
+        view_correction: bool. 6DoF zoom moves objects along their ray and
+            turns them with it (exact views); False: the original's tz / scale.
         translation_scale_norm: float. Divisor of translations for the
             network (1000 for mm data).
         points: ``"mesh"`` (num_points mesh vertices, the original) or
@@ -204,6 +206,7 @@ class Generator(keras.utils.PyDataset):
         scale_range=(0.7, 1.3),
         color_num_ops=(1, 3),
         color_magnitude=(1, 14),
+        view_correction=True,
         translation_scale_norm=1000.0,
         points="mesh",
         num_points=500,
@@ -246,6 +249,7 @@ class Generator(keras.utils.PyDataset):
         self.chance_no_augmentation = float(chance_no_augmentation)
         self.rotation_range = (float(rotation_range[0]), float(rotation_range[1]))
         self.scale_range = (float(scale_range[0]), float(scale_range[1]))
+        self.view_correction = bool(view_correction)
         self.color_augmenter = (
             augmentation.RandAugmentColor(color_num_ops, color_magnitude) if self.use_color_augmentation else None
         )
@@ -492,7 +496,7 @@ class Generator(keras.utils.PyDataset):
         scale = rng.uniform(*self.scale_range)
         result = augmentation.augment_6dof(
             image, mask, annotations["rotations"][:, :3], annotations["translations"],
-            self.mask_values(annotations), camera_matrix, angle, scale,
+            self.mask_values(annotations), camera_matrix, angle, scale, view_correction=self.view_correction,
         )
         if result is None:
             return image, annotations

@@ -136,8 +136,9 @@ class LinemodFormatGenerator(Generator):
         self.object_models = {}
         for object_id in sorted(needed):
             if object_id not in self.all_models_info:
+                role = "loss_model_from=" if object_id == kwargs.get("loss_model_from") else "object id "
                 raise ValueError(
-                    f"{models_info_path} has no entry for object id {object_id}; "
+                    f"{role}{object_id}: {models_info_path} has no entry for object id {object_id}; "
                     f"it lists {sorted(self.all_models_info)}."
                 )
             points = read_ply_vertices(os.path.join(self.model_path, f"obj_{object_id:02d}.ply"), object_id)

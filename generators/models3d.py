@@ -118,10 +118,12 @@ def read_ply_vertices(path, object_id=None):
 def sample_points(points, num_points):
     """Exactly ``num_points`` points of a model, never padded with zeros.
 
-    With more points than needed, an evenly spaced subsample of the vertex
-    list; with fewer, every point is repeated ``num_points // N`` or one more
-    times (so each point's weight in a mean differs by at most one copy; with
-    ``num_points`` a multiple of N, exactly equal weights).
+    Point ``k`` of the result is vertex ``floor(k * N / num_points)``: with
+    more vertices than needed, an evenly spaced subsample of the vertex list;
+    with fewer, every vertex is repeated ``num_points // N`` or one more times,
+    the extra copies spread evenly over the list (for the 8 cube corners and
+    500 points: corners 0, 2, 4, 6 get 63 copies, the others 62, whose mean is
+    still the cube centre). A mean over the points never sees a zero pad.
 
     Args:
         points: (N, 3) model points, mm.
@@ -135,8 +137,5 @@ def sample_points(points, num_points):
     count = points.shape[0]
     if count == 0:
         raise ValueError("Cannot sample loss points from an empty point set.")
-    if count >= num_points:
-        indices = np.floor(np.arange(num_points) * (count / num_points)).astype(np.int64)
-    else:
-        indices = np.arange(num_points) % count
+    indices = (np.arange(num_points) * count) // num_points
     return points[indices]
