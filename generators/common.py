@@ -313,9 +313,11 @@ class Generator(keras.utils.PyDataset):
                 loss_points.append(prior_cube.astype(np.float32))
             else:
                 if prior_mesh is None:
+                    why = (f"joins objects {self.class_object_ids[label]}" if len(models) > 1
+                           else f"has no mesh loaded (object {models[0].object_id})")
                     raise ValueError(
                         f"points='mesh' needs one mesh per class, but class {label} "
-                        f"({self.class_to_name[label]}) joins objects {self.class_object_ids[label]}; "
+                        f"({self.class_to_name[label]}) {why}; "
                         "use points='cube' (the class-average cube) or loss_model_from=OBJECT_ID."
                     )
                 loss_points.append(sample_points(prior_mesh, self.num_points))
