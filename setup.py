@@ -27,6 +27,9 @@ setup(
         "plyfile>=0.9",
         "pyyaml>=6.0",
         "tqdm>=4.60",
+        # Renders the built-in synthetic Linemod dataset (TinyRenderer, headless, CPU);
+        # its pybullet_data package ships the textured meshes.
+        "pybullet>=3.2",
     ],
     extras_require={"test": ["pytest>=7"]},
     classifiers=[
