@@ -9,10 +9,7 @@ size in ``__init__`` (a deterministic function of their config).
 
 from __future__ import annotations
 
-import math
-
 import keras
-import numpy as np
 import tensorflow as tf
 from keras import ops
 
@@ -75,8 +72,35 @@ class WeightedAdd(keras.layers.Layer):
         return {**super().get_config(), "epsilon": self.epsilon}
 
 
+class _AnchorLayer(keras.layers.Layer):
+    """Base of the layers that apply predictions to the anchors of a square input.
+
+    Args:
+        image_size: int. Side of the network input, pixels.
+        anchor_params: AnchorParameters (or its dict) or None for the defaults.
+    """
+
+    def __init__(self, image_size, anchor_params=None, **kwargs):
+        super().__init__(**kwargs)
+        self.image_size = int(image_size)
+        self.anchor_params = _anchor_params_from_config(anchor_params)
+        self._anchors, self._translation_anchors = (
+            a[None] for a in anchors_for_shape((self.image_size, self.image_size), self.anchor_params)
+        )
+
+    def compute_output_shape(self, input_shape):
+        return input_shape
+
+    def get_config(self):
+        return {
+            **super().get_config(),
+            "image_size": self.image_size,
+            "anchor_params": _anchor_params_to_config(self.anchor_params),
+        }
+
+
 @keras.saving.register_keras_serializable(package=_PACKAGE)
-class RegressBoxes(keras.layers.Layer):
+class RegressBoxes(_AnchorLayer):
     """Applies box deltas (ty, tx, th, tw) to the anchors of a square input.
 
     Args:
@@ -85,13 +109,6 @@ class RegressBoxes(keras.layers.Layer):
     Input: deltas (B, A, 4).
     Output: boxes (B, A, 4) as (x1, y1, x2, y2), network-input pixels.
     """
-
-    def __init__(self, image_size, anchor_params=None, **kwargs):
-        super().__init__(**kwargs)
-        self.image_size = int(image_size)
-        self.anchor_params = _anchor_params_from_config(anchor_params)
-        anchors, _ = anchors_for_shape((self.image_size, self.image_size), self.anchor_params)
-        self._anchors = anchors[None]
 
     def call(self, deltas):
         anchors = ops.convert_to_tensor(self._anchors, dtype=deltas.dtype)
@@ -105,16 +122,6 @@ class RegressBoxes(keras.layers.Layer):
         cy = ty * ha + cya
         cx = tx * wa + cxa
         return ops.stack([cx - w / 2.0, cy - h / 2.0, cx + w / 2.0, cy + h / 2.0], axis=-1)
-
-    def compute_output_shape(self, input_shape):
-        return input_shape
-
-    def get_config(self):
-        return {
-            **super().get_config(),
-            "image_size": self.image_size,
-            "anchor_params": _anchor_params_to_config(self.anchor_params),
-        }
 
 
 @keras.saving.register_keras_serializable(package=_PACKAGE)
@@ -141,7 +148,7 @@ class ClipBoxes(keras.layers.Layer):
 
 
 @keras.saving.register_keras_serializable(package=_PACKAGE)
-class RegressTranslation(keras.layers.Layer):
+class RegressTranslation(_AnchorLayer):
     """Applies (dx, dy) offsets to the translation anchors; passes tz through.
 
     Args:
@@ -151,29 +158,12 @@ class RegressTranslation(keras.layers.Layer):
     Output: (B, A, 3) = (x, y, tz), x and y in network-input pixels.
     """
 
-    def __init__(self, image_size, anchor_params=None, **kwargs):
-        super().__init__(**kwargs)
-        self.image_size = int(image_size)
-        self.anchor_params = _anchor_params_from_config(anchor_params)
-        _, translation_anchors = anchors_for_shape((self.image_size, self.image_size), self.anchor_params)
-        self._translation_anchors = translation_anchors[None]
-
     def call(self, raw):
         anchors = ops.convert_to_tensor(self._translation_anchors, dtype=raw.dtype)
         stride = anchors[..., 2]
         x = anchors[..., 0] + raw[..., 0] * stride
         y = anchors[..., 1] + raw[..., 1] * stride
         return ops.stack([x, y, raw[..., 2]], axis=-1)
-
-    def compute_output_shape(self, input_shape):
-        return input_shape
-
-    def get_config(self):
-        return {
-            **super().get_config(),
-            "image_size": self.image_size,
-            "anchor_params": _anchor_params_to_config(self.anchor_params),
-        }
 
 
 @keras.saving.register_keras_serializable(package=_PACKAGE)
@@ -375,5 +365,3 @@ class FilterDetections(keras.layers.Layer):
             "nms": self.nms,
         }
 
-
-ROTATION_SCALE = math.pi  # rotation outputs are axis-angle / pi
