@@ -14,7 +14,8 @@ The pieces the ``inference.py`` script is made of:
 * ``iter_frames``: (name, RGB image or None) for an image, a folder, a video or
   a webcam index (``"0"``); None marks an unreadable file, skipped and counted.
 * ``predict_frame`` -> per-image record: detections with ``class_id``,
-  ``class_name``, ``score``, ``box`` [x1, y1, x2, y2] (original-image pixels),
+  ``class_name``, ``score``, ``box`` [x1, y1, x2, y2] (original-image pixels:
+  the network's box divided by the image scale, clipped to the image),
   ``rotation_matrix`` (3x3), ``axis_angle`` (radians), ``translation`` (mm,
   camera frame) and ``scale`` (factors of the class cube) when predicted.
 * ``run``: the loop with a tqdm bar, drawing (3D cubes scaled by the predicted
@@ -463,6 +464,9 @@ def predict_frame(predictor, image_rgb, camera_matrix, score_threshold=None):
     threshold = -0.5 if score_threshold is None else score_threshold
     detections = select_detections(interpret_outputs(outputs), scale, score_threshold=threshold,
                                    max_detections=len(outputs["scores"][0]))
+    # The network clips boxes to its padded square input; clip them to the image itself.
+    height, width = image_rgb.shape[:2]
+    detections.boxes = np.clip(detections.boxes, 0.0, [width, height, width, height])
     return detections, scale
 
 
