@@ -1,0 +1,22 @@
+"""Train EfficientPose / ePose (Keras 3).
+
+    python train.py --phi 0 linemod                      # built-in synthetic Linemod, object 8
+    python train.py --phi 0 linemod /data/Linemod_preprocessed --object-id 8
+    python train.py --phi 0 --scale-subnet --loss-points cube --one-class occlusion /data/Linemod_preprocessed
+    python train.py --resume checkpoints/<date>/object_8 # continue an interrupted run
+
+Options: ``python train.py -h``; the logic is ``efficientpose.training``.
+"""
+
+import sys
+
+
+def main(argv=None) -> int:
+    """Parses ``argv`` (default sys.argv[1:]) and trains; returns the exit code (0, 2 bad input, 3 NaN)."""
+    from efficientpose.training import main as train_main
+
+    return train_main(argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
