@@ -174,10 +174,15 @@ def _filter_layer(prediction):
     return layers[0]
 
 
-def filter_config_of(prediction):
-    """The postprocessing parameters of a prediction model's FilterDetections layer (dict)."""
-    config = _filter_layer(prediction).get_config()
+def filter_config_of_layer(layer):
+    """The postprocessing parameters (dict) of a FilterDetections layer."""
+    config = layer.get_config()
     return {key: config[key] for key in DEFAULT_FILTER}
+
+
+def filter_config_of(prediction):
+    """The postprocessing parameters (dict) of a prediction model's FilterDetections layer."""
+    return filter_config_of_layer(_filter_layer(prediction))
 
 
 def raw_outputs_model(prediction):
