@@ -241,7 +241,8 @@ def export_metadata(model, fmt, nms, output_names):
     }
 
 
-def _write_savedmodel(graph, serve, signature, path):
+def write_savedmodel(graph, serve, signature, path):
+    """Writes ``serve`` (tracking ``graph``'s variables) as a SavedModel with the endpoint ``serve``."""
     import keras
 
     archive = keras.export.ExportArchive()
@@ -250,10 +251,12 @@ def _write_savedmodel(graph, serve, signature, path):
     archive.write_out(os.fspath(path), verbose=False)
 
 
-def _write_onnx(serve, signature, path, metadata, opset=ONNX_OPSET):
-    """Converts with tf2onnx, leaving transposes to ONNX Runtime's own layout pass.
+def write_onnx(serve, signature, path, metadata=None, opset=ONNX_OPSET):
+    """Converts ``serve`` (signature tensors -> dict of tensors) to ONNX with tf2onnx.
 
-    tf2onnx's transpose optimizer takes most of the conversion time (minutes on
+    This is tf2onnx's ``convert.from_function`` without its transpose optimizer:
+    that pass takes most of the conversion time (minutes on 2 cores) and ONNX
+    Runtime's own layout pass removes the transposes as well. tf2onnx's transpose optimizer takes most of the conversion time (minutes on
     2 cores) and ONNX Runtime reaches the same latency without it (measured
     at phi 0: 51 ms either way), so it is skipped.
     """
@@ -272,19 +275,22 @@ def _write_onnx(serve, signature, path, metadata, opset=ONNX_OPSET):
         tf.import_graph_def(frozen, name="")
         graph = tfonnx.process_tf_graph(tf_graph, opset=opset, input_names=inputs, output_names=outputs,
                                         tensors_to_rename=renames, continue_on_error=False)
+    # tf2onnx has no public switch for one pass; its table of passes is read here.
     passes = {name: value for name, value in optimizer._get_optimizers().items() if name != "optimize_transpose"}
     graph = optimizer.optimize_graph(graph, optimizers=passes)
     proto = graph.make_model("efficientpose")
-    entry = proto.metadata_props.add()
-    entry.key, entry.value = METADATA_KEY, json.dumps(metadata)
+    if metadata is not None:
+        entry = proto.metadata_props.add()
+        entry.key, entry.value = METADATA_KEY, json.dumps(metadata)
     utils.save_protobuf(os.fspath(path), proto)
 
 
-def _write_tflite(graph, serve, signature, path):
+def write_tflite(graph, serve, signature, path):
+    """Converts ``serve`` to TFLite through a temporary SavedModel (signature ``serve``)."""
     import tensorflow as tf
 
     with tempfile.TemporaryDirectory(prefix="epose_tflite_") as folder:
-        _write_savedmodel(graph, serve, signature, folder)
+        write_savedmodel(graph, serve, signature, folder)
         converter = tf.lite.TFLiteConverter.from_saved_model(folder, signature_keys=["serve"])
         data = converter.convert()
     pathlib.Path(path).write_bytes(data)
@@ -323,12 +329,12 @@ def export_model(model, fmt, output, nms=None, batch_size=None):
     if fmt == "savedmodel":
         if output.exists():
             shutil.rmtree(output)
-        _write_savedmodel(graph, serve, signature, output)
+        write_savedmodel(graph, serve, signature, output)
         (output / METADATA_FILE).write_text(json.dumps(metadata, indent=2))
     elif fmt == "onnx":
-        _write_onnx(serve, signature, output, metadata)
+        write_onnx(serve, signature, output, metadata)
     else:
-        _write_tflite(graph, serve, signature, output)
+        write_tflite(graph, serve, signature, output)
         pathlib.Path(f"{output}.json").write_text(json.dumps(metadata, indent=2))
     return output
 
@@ -351,7 +357,8 @@ def detect_format(path):
     )
 
 
-def _tflite_interpreter(path):
+def tflite_interpreter(path, num_threads=None):
+    """A TFLite interpreter: ai_edge_litert's when installed, else tf.lite's (deprecated there)."""
     try:
         from ai_edge_litert.interpreter import Interpreter
     except ImportError:
@@ -360,7 +367,7 @@ def _tflite_interpreter(path):
         Interpreter = tf.lite.Interpreter
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return Interpreter(model_path=os.fspath(path))
+        return Interpreter(model_path=os.fspath(path), num_threads=num_threads)
 
 
 class ExportedModel:
@@ -454,9 +461,7 @@ class ExportedModel:
         return run
 
     def _load_tflite(self, providers, num_threads):
-        interpreter = _tflite_interpreter(self.path)
-        if num_threads:
-            interpreter = type(interpreter)(model_path=os.fspath(self.path), num_threads=int(num_threads))
+        interpreter = tflite_interpreter(self.path, None if num_threads is None else int(num_threads))
         runner = interpreter.get_signature_runner("serve")
         self._input_size = int(runner.get_input_details()["image"]["shape"][1])
         self._interpreter = interpreter

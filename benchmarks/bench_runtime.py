@@ -1,0 +1,217 @@
+"""End-to-end runtime of phi-0 models in Keras, ONNX Runtime and TFLite, as the original's benchmark_runtime.py.
+
+For EfficientPose phi 0, ePose phi 0 (BatchNorm heads, scale subnet) and the
+detector alone (backbone, BiFPN, box and class nets), in each runtime:
+preprocessing (resize/normalise a 640x480 RGB image, camera vector),
+network, postprocessing (NMS where it is outside the graph, boxes to original
+pixels, axis-angle to matrices, JSON records) and end to end, batch 1, median,
+min and max, each also as a ratio to ``keras.applications.EfficientNetB0``
+at 512 (Keras, compiled ``tf.function``) measured in the same run.
+Goal (issue 6): ONNX Runtime end to end at phi 0 at most 0.8x the B0 line.
+
+Exports use ``efficientpose.export``: NMS in the graph for Keras and ONNX,
+in numpy for TFLite and for the detector. Weights are random unless
+``--weights`` gives a trained phi-0 file (then random scores leave no
+detection above 0.5 and postprocessing measures its fixed cost only).
+
+    python benchmark.py runtime [--runs 15] [--runtimes keras,onnxruntime,tflite]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+
+import numpy as np
+
+RUNTIMES = ("keras", "onnxruntime", "tflite")
+VARIANTS = {
+    "EfficientPose": dict(),
+    "ePose (BN, scale subnet)": dict(scale_subnet=True, norm="batch"),
+    "detector only": "detector",
+}
+STAGES = ("preprocessing", "network", "postprocessing", "end to end")
+SCORE_THRESHOLD = 0.5
+
+
+def _image(seed=0):
+    """(480, 640, 3) uint8 RGB, Linemod's image size."""
+    return np.random.default_rng(seed).integers(0, 255, (480, 640, 3), dtype=np.uint8)
+
+
+def detector_model(model):
+    """keras.Model image (B, S, S, 3) -> {boxes (B, A, 4) clipped input pixels, classification (B, A, C)}."""
+    import keras
+
+    prediction = model.prediction
+    image = prediction.inputs[0]
+    boxes = prediction.get_layer("clipped_boxes").output
+    classification = model.training.get_layer("classification").output
+    return keras.Model(image, {"boxes": boxes, "classification": classification}, name="detector")
+
+
+def _keras_network(graph, with_camera):
+    import tensorflow as tf
+
+    call = tf.function(lambda *x: graph(list(x) if with_camera else x[0], training=False), reduce_retracing=True)
+    if with_camera:
+        names = ("boxes", "scores", "labels", "rotations", "translations", "scalings")
+
+        def run(image, camera):
+            return {n: np.asarray(o) for n, o in zip(names, call(image, camera))}
+    else:
+        def run(image, camera):
+            return {n: np.asarray(o) for n, o in call(image).items()}
+    return run
+
+
+def _detector_export(detector, runtime, folder):
+    """(image, camera) -> dict runner of the detector in ONNX Runtime or TFLite."""
+    import tensorflow as tf
+
+    from efficientpose import export
+
+    size = int(detector.inputs[0].shape[1])
+    signature = [tf.TensorSpec((1, size, size, 3), tf.float32, name="image")]
+
+    def serve(image):
+        return {k: tf.identity(v, name=k) for k, v in detector(image, training=False).items()}
+
+    if runtime == "onnxruntime":
+        import onnxruntime as ort
+
+        path = os.path.join(folder, "detector.onnx")
+        export.write_onnx(serve, signature, path)
+        session = ort.InferenceSession(path, providers=["CPUExecutionProvider"])
+        name = session.get_inputs()[0].name
+        outputs = [o.name for o in session.get_outputs()]
+        return lambda image, camera: dict(zip(outputs, session.run(outputs, {name: image})))
+    path = os.path.join(folder, "detector.tflite")
+    export.write_tflite(detector, serve, signature, path)
+    runner = export.tflite_interpreter(path, os.cpu_count()).get_signature_runner("serve")
+    return lambda image, camera: runner(image=image)
+
+
+def pipeline(variant, runtime, folder, weights=None):
+    """dict of callables: preprocess(rgb) -> (image, camera, scale), network, postprocess."""
+    import efficientpose as ep
+    from efficientpose import export
+    from efficientpose.inference import detection_records
+    from eval.evaluate import interpret_outputs, select_detections
+
+    kind = VARIANTS[variant]
+    model = ep.build_efficientpose(0, 1, score_threshold=SCORE_THRESHOLD, **({} if kind == "detector" else kind))
+    if weights:
+        ep.load_weights(model, weights, skip_mismatch=True, verbose=False)
+    size = model.config.image_size
+    K = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
+    filter_config = export.filter_config_of(model.prediction)
+
+    def preprocess(rgb):
+        image, scale = ep.preprocess_image(rgb, image_size=size)
+        return image[None], ep.camera_parameters(K, scale)[None], scale
+
+    if kind == "detector":
+        detector = detector_model(model)
+        network = (_keras_network(detector, False) if runtime == "keras"
+                   else _detector_export(detector, runtime, folder))
+
+        def postprocess(outputs, scale):
+            boxes, scores, labels = export.filter_detections(outputs["boxes"][0], outputs["classification"][0], [],
+                                                             **filter_config)
+            keep = scores > SCORE_THRESHOLD
+            return [{"class_id": int(c), "score": float(s), "box": (b / scale).tolist()}
+                    for b, s, c in zip(boxes[keep], scores[keep], labels[keep])]
+    else:
+        if runtime == "keras":
+            network = _keras_network(model.prediction, True)
+        else:
+            fmt = "onnx" if runtime == "onnxruntime" else "tflite"
+            path = export.export_model(model, fmt, os.path.join(folder, f"model.{fmt}"))
+            loaded = export.ExportedModel(path, num_threads=os.cpu_count() if fmt == "tflite" else None)
+            network = loaded.predict
+
+        def postprocess(outputs, scale):
+            detections = select_detections(interpret_outputs(outputs), scale, SCORE_THRESHOLD,
+                                           filter_config["max_detections"])
+            return detection_records(detections, {0: "object"})
+
+    return preprocess, network, postprocess
+
+
+def measure(preprocess, network, postprocess, runs, warmup, rgb):
+    """Timing stats (seconds) of each stage and of the whole."""
+    from benchmarks.timing import time_calls
+
+    image, camera, scale = preprocess(rgb)
+    outputs = network(image, camera)
+
+    def end_to_end():
+        x, c, s = preprocess(rgb)
+        return postprocess(network(x, c), s)
+
+    return {
+        "preprocessing": time_calls(lambda: preprocess(rgb), runs, warmup),
+        "network": time_calls(lambda: network(image, camera), runs, warmup),
+        "postprocessing": time_calls(lambda: postprocess(outputs, scale), runs, warmup),
+        "end to end": time_calls(end_to_end, runs, warmup),
+    }
+
+
+def run(runs=15, warmup=5, runtimes=RUNTIMES, variants=tuple(VARIANTS), weights=None):
+    """Measures every variant in every runtime; returns {(variant, runtime, stage) or 'baseline': stats}."""
+    import keras
+    import tensorflow as tf
+
+    from benchmarks.timing import time_calls
+
+    rgb = _image()
+    results = {}
+    b0 = keras.applications.EfficientNetB0(weights=None, input_shape=(512, 512, 3))
+    call = tf.function(lambda x: b0(x, training=False))
+    x = np.random.default_rng(0).standard_normal((1, 512, 512, 3)).astype(np.float32)
+    results["baseline"] = time_calls(lambda: call(x).numpy(), runs, warmup)
+    with tempfile.TemporaryDirectory(prefix="epose_bench_") as folder:
+        for variant in variants:
+            for runtime in runtimes:
+                stages = measure(*pipeline(variant, runtime, folder, weights), runs, warmup, rgb)
+                for stage, stats in stages.items():
+                    results[(variant, runtime, stage)] = stats
+    # The baseline again at the end: a drift between the two shows a noisy machine.
+    results["baseline (end of run)"] = time_calls(lambda: call(x).numpy(), runs, warmup)
+    return results
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--runs", type=int, default=15)
+    parser.add_argument("--warmup", type=int, default=5)
+    parser.add_argument("--runtimes", default=",".join(RUNTIMES), help=f"comma-separated subset of {RUNTIMES}")
+    parser.add_argument("--variants", default=None, help=f"comma-separated subset of {list(VARIANTS)}")
+    parser.add_argument("--weights", default=None, help="trained phi-0 weights (1 class) instead of random ones")
+    args = parser.parse_args(argv)
+    from benchmarks.timing import format_row
+
+    runtimes = tuple(r for r in args.runtimes.split(",") if r)
+    unknown = sorted(set(runtimes) - set(RUNTIMES))
+    if unknown:
+        parser.error(f"unknown runtimes {unknown}; choose from {RUNTIMES}")
+    variants = tuple(args.variants.split(",")) if args.variants else tuple(VARIANTS)
+    results = run(args.runs, args.warmup, runtimes, variants, args.weights)
+    baseline = results["baseline"]
+    print(format_row("keras.applications.EfficientNetB0 512 (baseline)", baseline))
+    for key, stats in results.items():
+        if isinstance(key, tuple):
+            print(format_row(" / ".join(key), stats, baseline))
+    print(format_row("EfficientNetB0 baseline again, end of run", results["baseline (end of run)"], baseline))
+    goal = results.get(("EfficientPose", "onnxruntime", "end to end"))
+    if goal:
+        ratio = goal["median"] / baseline["median"]
+        print(f"Goal: ONNX Runtime end to end, EfficientPose phi 0: {ratio:.2f}x the B0 line "
+              f"({'met' if ratio <= 0.8 else 'NOT met'}, goal <= 0.80x)")
+    return results
+
+
+if __name__ == "__main__":
+    main()
