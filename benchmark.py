@@ -7,6 +7,7 @@ import sys
 
 BENCHMARKS = {
     "model": "benchmarks.bench_model",
+    "runtime": "benchmarks.bench_runtime",
 }
 
 
