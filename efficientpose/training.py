@@ -699,9 +699,9 @@ class ResumableReduceLROnPlateau(keras.callbacks.ReduceLROnPlateau):
         super().on_epoch_end(epoch, logs)
 
     def state(self):
-        best = float(self.best)
+        best = None if self.best is None else float(self.best)
         return {"wait": int(self.wait), "cooldown_counter": int(self.cooldown_counter),
-                "best": best if np.isfinite(best) else None}
+                "best": best if best is not None and np.isfinite(best) else None}
 
 
 class ResumeCheckpoint(keras.callbacks.Callback):
