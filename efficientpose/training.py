@@ -219,7 +219,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--strategy", choices=("none", "mirrored", "multi_worker"), default="none",
                         help="tf.distribute strategy: several GPUs (mirrored) or hosts (multi_worker, TF_CONFIG)")
     parser.add_argument("--mixed-precision", action="store_true",
-                        help="mixed precision (float16 on GPU, bfloat16 on CPU)")
+                        help="mixed precision (mixed_float16; for GPUs)")
     parser.add_argument("--seed", type=int, default=None, help="seed of weights, data order and augmentation")
     parser.add_argument("--run-eagerly", action="store_true", help="no tf.function (debugging; slow per step)")
     return parser
@@ -823,12 +823,14 @@ def is_chief() -> bool:
 
 
 def set_precision(enabled) -> str:
-    """Sets the global Keras dtype policy; returns its name."""
-    import tensorflow as tf
+    """Sets the global Keras dtype policy (``mixed_float16`` or ``float32``); returns its name.
 
-    name = "float32"
-    if enabled:
-        name = "mixed_float16" if tf.config.list_physical_devices("GPU") else "mixed_bfloat16"
+    float16 rather than bfloat16 also on CPU: the prediction model's NMS
+    (tf.image.non_max_suppression) accepts float16 and float32 only. Keras
+    wraps the optimizer in a LossScaleOptimizer. Meant for GPUs; on CPU it
+    is slower than float32.
+    """
+    name = "mixed_float16" if enabled else "float32"
     keras.mixed_precision.set_global_policy(name)
     return name
 
