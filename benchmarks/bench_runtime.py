@@ -6,7 +6,9 @@ preprocessing (resize/normalise a 640x480 RGB image, camera vector),
 network, postprocessing (NMS where it is outside the graph, boxes to original
 pixels, axis-angle to matrices, JSON records) and end to end, batch 1, median,
 min and max, each also as a ratio to ``keras.applications.EfficientNetB0``
-at 512 (Keras, compiled ``tf.function``) measured in the same run.
+at 512 (Keras, compiled ``tf.function``) measured in the same run: timed
+alternately with each row (paired), because a shared machine's load changes
+within a run and ONNX Runtime suffers more from it than TensorFlow.
 Goal (issue 6): ONNX Runtime end to end at phi 0 at most 0.8x the B0 line.
 
 Exports use ``efficientpose.export``: NMS in the graph for Keras and ONNX,
@@ -21,7 +23,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import tempfile
+import time
 
 import numpy as np
 
@@ -140,10 +144,30 @@ def pipeline(variant, runtime, folder, weights=None):
     return preprocess, network, postprocess
 
 
-def measure(preprocess, network, postprocess, runs, warmup, rgb):
-    """Timing stats (seconds) of each stage and of the whole."""
-    from benchmarks.timing import time_calls
+def _stats(samples):
+    return {"median": statistics.median(samples), "min": min(samples), "max": max(samples), "runs": len(samples)}
 
+
+def time_paired(fn, baseline, runs, warmup):
+    """Times ``fn`` and ``baseline`` alternately, so both see the same load of a shared machine.
+
+    Returns:
+        (stats of fn, stats of baseline), each dict median/min/max (seconds)/runs.
+    """
+    for _ in range(warmup):
+        fn()
+        baseline()
+    samples, base = [], []
+    for _ in range(runs):
+        for call, out in ((fn, samples), (baseline, base)):
+            start = time.perf_counter()
+            call()
+            out.append(time.perf_counter() - start)
+    return _stats(samples), _stats(base)
+
+
+def measure(preprocess, network, postprocess, runs, warmup, rgb, baseline):
+    """{stage: (stats, paired baseline stats)} in seconds, for each stage and the whole."""
     image, camera, scale = preprocess(rgb)
     outputs = network(image, camera)
 
@@ -151,16 +175,18 @@ def measure(preprocess, network, postprocess, runs, warmup, rgb):
         x, c, s = preprocess(rgb)
         return postprocess(network(x, c), s)
 
-    return {
-        "preprocessing": time_calls(lambda: preprocess(rgb), runs, warmup),
-        "network": time_calls(lambda: network(image, camera), runs, warmup),
-        "postprocessing": time_calls(lambda: postprocess(outputs, scale), runs, warmup),
-        "end to end": time_calls(end_to_end, runs, warmup),
-    }
+    calls = {"preprocessing": lambda: preprocess(rgb), "network": lambda: network(image, camera),
+             "postprocessing": lambda: postprocess(outputs, scale), "end to end": end_to_end}
+    return {stage: time_paired(call, baseline, runs, warmup) for stage, call in calls.items()}
 
 
 def run(runs=15, warmup=5, runtimes=RUNTIMES, variants=tuple(VARIANTS), weights=None):
-    """Measures every variant in every runtime; returns {(variant, runtime, stage) or 'baseline': stats}."""
+    """Measures every variant in every runtime.
+
+    Returns:
+        {"baseline": stats, "baseline (end of run)": stats,
+         (variant, runtime, stage): (stats, paired baseline stats)}; seconds.
+    """
     import keras
     import tensorflow as tf
 
@@ -175,7 +201,8 @@ def run(runs=15, warmup=5, runtimes=RUNTIMES, variants=tuple(VARIANTS), weights=
     with tempfile.TemporaryDirectory(prefix="epose_bench_") as folder:
         for variant in variants:
             for runtime in runtimes:
-                stages = measure(*pipeline(variant, runtime, folder, weights), runs, warmup, rgb)
+                stages = measure(*pipeline(variant, runtime, folder, weights), runs, warmup, rgb,
+                                 lambda: call(x).numpy())
                 for stage, stats in stages.items():
                     results[(variant, runtime, stage)] = stats
     # The baseline again at the end: a drift between the two shows a noisy machine.
@@ -201,13 +228,13 @@ def main(argv=None):
     results = run(args.runs, args.warmup, runtimes, variants, args.weights)
     baseline = results["baseline"]
     print(format_row("keras.applications.EfficientNetB0 512 (baseline)", baseline))
-    for key, stats in results.items():
-        if isinstance(key, tuple):
-            print(format_row(" / ".join(key), stats, baseline))
+    print("Each row's ratio is to the B0 baseline timed alternately with it (paired, same load):")
+    for key, (stats, paired) in ((k, v) for k, v in results.items() if isinstance(k, tuple)):
+        print(format_row(" / ".join(key), stats, paired) + f"  (B0 paired {paired['median'] * 1e3:.1f} ms)")
     print(format_row("EfficientNetB0 baseline again, end of run", results["baseline (end of run)"], baseline))
     goal = results.get(("EfficientPose", "onnxruntime", "end to end"))
     if goal:
-        ratio = goal["median"] / baseline["median"]
+        ratio = goal[0]["median"] / goal[1]["median"]
         print(f"Goal: ONNX Runtime end to end, EfficientPose phi 0: {ratio:.2f}x the B0 line "
               f"({'met' if ratio <= 0.8 else 'NOT met'}, goal <= 0.80x)")
     return results

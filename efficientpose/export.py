@@ -380,11 +380,14 @@ class ExportedModel:
             threshold (lower-scored detections are masked with -1).
         providers: ONNX Runtime execution providers (default CPU).
         num_threads: int or None. Threads of ONNX Runtime / TFLite.
+        spin: bool. Let ONNX Runtime's threads spin between operators. Off by
+            default: on a shared 2-core machine spinning threads made a phi-0
+            network 2.3x slower (240 vs 104 ms median with another process busy).
     Attributes:
         format, nms, image_size, metadata (dict), config (ModelConfig or None).
     """
 
-    def __init__(self, path, score_threshold=None, providers=None, num_threads=None):
+    def __init__(self, path, score_threshold=None, providers=None, num_threads=None, spin=False):
         self.path = pathlib.Path(path)
         if not self.path.exists():
             raise FileNotFoundError(f"Exported model {str(self.path)!r} does not exist.")
@@ -395,6 +398,7 @@ class ExportedModel:
         self.score_threshold = score_threshold
         if score_threshold is not None and self.nms == "numpy":
             self.filter_config["score_threshold"] = float(score_threshold)
+        self._spin = bool(spin)
         self._run = getattr(self, f"_load_{self.format}")(providers, num_threads)
         self.image_size = int(self.metadata.get("image_size") or self._input_size)
 
@@ -446,6 +450,8 @@ class ExportedModel:
         options = ort.SessionOptions()
         if num_threads:
             options.intra_op_num_threads = int(num_threads)
+        for key in ("session.intra_op.allow_spinning", "session.inter_op.allow_spinning"):
+            options.add_session_config_entry(key, "1" if self._spin else "0")
         session = ort.InferenceSession(os.fspath(self.path), options,
                                        providers=providers or ["CPUExecutionProvider"])
         inputs = {i.name.split(":")[0]: i.name for i in session.get_inputs()}
@@ -501,8 +507,8 @@ class ExportedModel:
         outputs["labels"] = outputs["labels"].astype(np.int32)
         if self.score_threshold is not None:
             drop = outputs["scores"] <= self.score_threshold
-            for name, value in outputs.items():
-                value[drop] = -1
+            outputs = {name: np.where(drop.reshape(drop.shape + (1,) * (value.ndim - 2)), -1, value).astype(value.dtype)
+                       for name, value in outputs.items()}
         return outputs
 
 

@@ -69,7 +69,13 @@ def test_savedmodel_parity_through_the_cli(model, inputs, tmp_path):
     loaded = export.ExportedModel(path)
     assert (loaded.format, loaded.nms, loaded.image_size) == ("savedmodel", "graph", SIZE)
     assert loaded.config == model.config
-    assert_parity(loaded.predict(*inputs), model.predict(*inputs))
+    reference = model.predict(*inputs)
+    assert_parity(loaded.predict(*inputs), reference)
+    # With NMS in the graph a load-time threshold can only raise the exported one.
+    higher = export.ExportedModel(path, score_threshold=0.6).predict(*inputs)
+    kept = higher["scores"] > 0
+    assert kept.sum() == (reference["scores"] > 0.6).sum() > 0
+    assert np.all(higher["scores"][kept] > 0.6) and np.all(higher["boxes"][~kept] == -1)
 
 
 @needs_onnx
