@@ -277,6 +277,14 @@ def resolve_weights(weights):
     if not path.exists():
         raise InputError(f"Weights {str(path)!r} do not exist.")
     if path.is_dir():
+        config = path / CONFIG_FILE
+        if config.is_file():  # a train.py run names its best weights in config.json's "files"
+            try:
+                best = (json.loads(config.read_text()).get("files") or {}).get("best")
+            except (json.JSONDecodeError, AttributeError):
+                best = None
+            if best and (path / best).is_file():
+                return path / best, config
         for pattern in RUN_WEIGHTS_PATTERNS:
             found = sorted(path.glob(pattern), key=lambda p: p.stat().st_mtime)
             if found:
