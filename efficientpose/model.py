@@ -93,22 +93,26 @@ def build_from_config(cfg: ModelConfig) -> EfficientPose:
     pyramid = build_bifpn(backbone, cfg.bifpn_width, cfg.bifpn_depth, cfg.freeze_bn)
 
     # === Heads ===
+    # Everything after the heads runs in float32 (``out``), so that under a
+    # mixed-precision policy boxes, translations in mm and NMS keep full precision.
+    out = dict(dtype="float32")
     heads = _heads(cfg)
-    concat = {name: layers.Concatenate(axis=1, name=out)(heads[name](pyramid))
-              for name, out in (("class", "classification"), ("box", "regression"), ("rotation", "rotation"),
-                                ("translation", "translation_raw_outputs"))}
-    xy_tz = RegressTranslation(size, name="translation_regression")(concat["translation"])
-    translation = CalculateTxTy(name="translation")([xy_tz, camera])
-    boxes = RegressBoxes(size, name="boxes")(concat["box"])
-    boxes = ClipBoxes(size, name="clipped_boxes")(boxes)
+    concat = {name: layers.Concatenate(axis=1, name=output, **out)(heads[name](pyramid))
+              for name, output in (("class", "classification"), ("box", "regression"), ("rotation", "rotation"),
+                                   ("translation", "translation_raw_outputs"))}
+    xy_tz = RegressTranslation(size, name="translation_regression", **out)(concat["translation"])
+    translation = CalculateTxTy(name="translation", **out)([xy_tz, camera])
+    boxes = RegressBoxes(size, name="boxes", **out)(concat["box"])
+    boxes = ClipBoxes(size, name="clipped_boxes", **out)(boxes)
     pose = [concat["rotation"]]
     if cfg.scale_subnet:
-        raw_scaling = layers.Concatenate(axis=1, name="scaling_raw" if cfg.scale_activation != "linear" else "scaling")(
+        linear = cfg.scale_activation == "linear"
+        raw_scaling = layers.Concatenate(axis=1, name="scaling" if linear else "scaling_raw", **out)(
             heads["scaling"](pyramid))
-        scaling = (raw_scaling if cfg.scale_activation == "linear"
-                   else ScaleActivation(cfg.scale_activation, cfg.scale_offset, name="scaling")(raw_scaling))
+        scaling = raw_scaling if linear else ScaleActivation(
+            cfg.scale_activation, cfg.scale_offset, name="scaling", **out)(raw_scaling)
         pose.append(scaling)
-    transformation = layers.Concatenate(axis=-1, name="transformation")(pose + [translation])
+    transformation = layers.Concatenate(axis=-1, name="transformation", **out)(pose + [translation])
 
     # === Models ===
     training = keras.Model([image, camera], [concat["class"], concat["box"], transformation], name="efficientpose")
@@ -118,6 +122,7 @@ def build_from_config(cfg: ModelConfig) -> EfficientPose:
         nms_threshold=cfg.nms_threshold,
         class_specific_filter=cfg.class_specific_filter,
         name="filtered_detections",
+        **out,
     )([boxes, concat["class"], concat["rotation"], translation] + pose[1:])
     prediction = keras.Model([image, camera], detections, name="efficientpose_prediction")
     expected = num_anchors_for_size(size)

@@ -430,23 +430,49 @@ class StepDataset(keras.utils.PyDataset):
         self.epoch += 1
 
 
-class TupleInputs(keras.utils.PyDataset):
-    """A generator's batches with the inputs as a tuple ``(images, camera)``.
+def create_generator(args, train, size_priors=None):
+    """The generator of one split of the dataset the arguments name.
 
-    ``generators.common.Generator`` yields ``[images, camera]``; Keras 3's
-    conversion of a PyDataset to ``tf.data`` rejects a list there.
+    Args:
+        args: parsed arguments (dataset subcommand, phi, image size, batch size, ...).
+        train: bool. The training split (augmented, shuffled) or the test /
+            validation split (in order, no augmentation).
+        size_priors: (C, 3) class priors in metres for nuScenes and KITTI
+            evaluation splits (the training split's), or None.
+    Raises:
+        BadInput: a wrong path, an object id the dataset lacks, a split without images.
     """
+    options = dict(phi=args.phi, image_size=args.image_size, batch_size=args.batch_size,
+                   points=args.loss_points, num_points=args.num_loss_points, scale_targets=args.scale_subnet,
+                   shuffle=train, seed=args.seed,
+                   use_6dof_augmentation=train and not args.no_6dof_augmentation,
+                   use_color_augmentation=train and not args.no_color_augmentation)
+    try:
+        if args.dataset_type == "linemod":
+            from generators.linemod import LinemodGenerator
 
-    def __init__(self, generator, workers=1, use_multiprocessing=False, max_queue_size=10):
-        super().__init__(workers=workers, use_multiprocessing=use_multiprocessing, max_queue_size=max_queue_size)
-        self.generator = generator
+            return LinemodGenerator(args.linemod_path, args.object_id, train=train, **options)
+        if args.dataset_type == "occlusion":
+            from generators.occlusion import OcclusionGenerator
 
-    def __len__(self):
-        return len(self.generator)
+            return OcclusionGenerator(args.occlusion_path, train=train, one_class=args.one_class, **options)
+        if args.dataset_type == "nuscenes":
+            from generators.nuscenes import NuScenesGenerator
 
-    def __getitem__(self, index):
-        inputs, targets = self.generator[index]
-        return tuple(inputs), targets
+            extra = dict(version=args.version, cameras=tuple(args.cameras), min_visibility=args.min_visibility)
+            if args.classes:
+                extra["classes"] = tuple(args.classes)
+            split = args.train_split if train else args.val_split
+            return NuScenesGenerator(args.nuscenes_path, split=split, size_priors=size_priors, **extra, **options)
+        if args.dataset_type == "kitti":
+            from generators.kitti import KittiGenerator
+
+            extra = {"classes": tuple(args.classes)} if args.classes else {}
+            split = args.train_split if train else args.val_split
+            return KittiGenerator(args.kitti_path, split=split, size_priors=size_priors, **extra, **options)
+    except (FileNotFoundError, NotADirectoryError, ValueError, KeyError) as error:
+        raise BadInput(f"cannot read the {args.dataset_type} dataset: {error}") from error
+    raise BadInput(f"unknown dataset {args.dataset_type!r}; choose one of {DATASETS}")
 
 
 def create_generators(args) -> dict:
@@ -454,48 +480,11 @@ def create_generators(args) -> dict:
 
     Returns:
         dict ``train`` (augmented, shuffled) and ``validation`` (test split,
-        in order, no augmentation). Raises ``BadInput`` for a wrong path,
-        an object id the dataset lacks or a split without images.
+        in order, no augmentation), the latter with the training split's
+        class priors. Raises ``BadInput`` as ``create_generator``.
     """
-    common = dict(phi=args.phi, image_size=args.image_size, batch_size=args.batch_size,
-                  points=args.loss_points, num_points=args.num_loss_points, scale_targets=args.scale_subnet)
-    train_options = dict(common, shuffle=True, seed=args.seed,
-                         use_6dof_augmentation=not args.no_6dof_augmentation,
-                         use_color_augmentation=not args.no_color_augmentation)
-    val_options = dict(common, shuffle=False, seed=args.seed,
-                       use_6dof_augmentation=False, use_color_augmentation=False)
-    try:
-        if args.dataset_type == "linemod":
-            from generators.linemod import LinemodGenerator
-
-            path = args.linemod_path
-            train = LinemodGenerator(path, args.object_id, train=True, **train_options)
-            validation = LinemodGenerator(path, args.object_id, train=False, **val_options)
-        elif args.dataset_type == "occlusion":
-            from generators.occlusion import OcclusionGenerator
-
-            train = OcclusionGenerator(args.occlusion_path, train=True, one_class=args.one_class, **train_options)
-            validation = OcclusionGenerator(args.occlusion_path, train=False, one_class=args.one_class, **val_options)
-        elif args.dataset_type == "nuscenes":
-            from generators.nuscenes import NuScenesGenerator
-
-            extra = dict(version=args.version, cameras=tuple(args.cameras), min_visibility=args.min_visibility)
-            if args.classes:
-                extra["classes"] = tuple(args.classes)
-            train = NuScenesGenerator(args.nuscenes_path, split=args.train_split, **extra, **train_options)
-            validation = NuScenesGenerator(args.nuscenes_path, split=args.val_split, size_priors=train.size_priors_m,
-                                           **extra, **val_options)
-        elif args.dataset_type == "kitti":
-            from generators.kitti import KittiGenerator
-
-            extra = {"classes": tuple(args.classes)} if args.classes else {}
-            train = KittiGenerator(args.kitti_path, split=args.train_split, **extra, **train_options)
-            validation = KittiGenerator(args.kitti_path, split=args.val_split, size_priors=train.size_priors_m,
-                                        **extra, **val_options)
-        else:
-            raise BadInput(f"unknown dataset {args.dataset_type!r}; choose one of {DATASETS}")
-    except (FileNotFoundError, NotADirectoryError, ValueError, KeyError) as error:
-        raise BadInput(f"cannot read the {args.dataset_type} dataset: {error}") from error
+    train = create_generator(args, train=True)
+    validation = create_generator(args, train=False, size_priors=getattr(train, "size_priors_m", None))
     return {"train": train, "validation": validation}
 
 
@@ -960,9 +949,7 @@ def train(argv=None, extra_callbacks=()) -> TrainResult:
     try:
         history = model.training.fit(
             data, epochs=args.epochs, initial_epoch=initial_epoch, verbose=1, callbacks=callbacks,
-            validation_data=TupleInputs(validation_generator, workers=max(args.workers, 1),
-                                        use_multiprocessing=args.multiprocessing,
-                                        max_queue_size=args.max_queue_size) if args.compute_val_loss else None,
+            validation_data=validation_generator if args.compute_val_loss else None,
         )
     except NaNLossError as error:
         last = read_state(run_dir)

@@ -394,7 +394,8 @@ class Generator(keras.utils.PyDataset):
 
     def __getitem__(self, index):
         inputs, targets = self.compute_inputs_targets(self.batch_indices(index), rng=self.batch_rng(index))
-        return inputs, targets
+        # A tuple: Keras 3 turns a PyDataset into tf.data and rejects a list of inputs.
+        return tuple(inputs), targets
 
     def on_epoch_end(self):
         """Advances the epoch: a new (seeded) order and new augmentations."""

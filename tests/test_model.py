@@ -254,3 +254,15 @@ def test_preprocess_image_pads_and_scales():
     assert (network_input[64:] == 0).all()
     np.testing.assert_allclose(ep.camera_parameters(np.array([[500, 0, 60], [0, 510, 30], [0, 0, 1]]), scale),
                                [500, 510, 60, 30, 1000, 128 / 120], rtol=1e-6)
+
+
+def test_outputs_stay_float32_under_mixed_precision():
+    keras.mixed_precision.set_global_policy("mixed_float16")
+    try:
+        model = ep.build_efficientpose(0, 2, input_size=128, score_threshold=0.0, scale_subnet=True)
+    finally:
+        keras.mixed_precision.set_global_policy("float32")
+    assert [o.dtype for o in model.training.outputs] == ["float32"] * 3
+    assert model.training.get_layer("box_net").compute_dtype == "float16"
+    result = model.predict(*_inputs(128))
+    assert result["translations"].dtype == np.float32 and result["labels"].dtype == np.int32
