@@ -31,7 +31,11 @@ setup(
         # its pybullet_data package ships the textured meshes.
         "pybullet>=3.2",
     ],
-    extras_require={"test": ["pytest>=7"]},
+    extras_require={
+        "test": ["pytest>=7"],
+        # python -m efficientpose.export --format onnx, and ONNX Runtime in ExportedModel.
+        "export": ["onnx>=1.16", "onnxruntime>=1.17", "tf2onnx>=1.16"],
+    },
     classifiers=[
         "Programming Language :: Python :: 3",
         "Topic :: Scientific/Engineering :: Artificial Intelligence",

@@ -35,17 +35,12 @@ import warnings
 
 import numpy as np
 
+from efficientpose.runs import CONFIG_FILE, BadInput
+
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 VIDEO_EXTENSIONS = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg")
-CONFIG_FILE = "config.json"
-# Weights looked for in a run folder, in this order (newest file of the first pattern that matches).
-RUN_WEIGHTS_PATTERNS = ("*best*.h5", "*best*.keras", "*.weights.h5", "*.h5", "*.keras")
 DEFAULT_CUBE_SIZE_MM = 100.0
 PREDICTIONS_FILE = "predictions.json"
-
-
-class InputError(ValueError):
-    """Bad user input (missing file, malformed camera matrix, ...): exit code 2."""
 
 
 # === Camera ===
@@ -55,17 +50,17 @@ def _matrix_from_values(values, what):
     try:
         numbers = np.asarray(values, dtype=np.float64).reshape(-1)
     except (TypeError, ValueError) as error:
-        raise InputError(f"{what}: expected numbers, got {values!r}.") from error
+        raise BadInput(f"{what}: expected numbers, got {values!r}.") from error
     if numbers.size == 4:
         fx, fy, cx, cy = numbers
         K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
     elif numbers.size == 9:
         K = numbers.reshape(3, 3)
     else:
-        raise InputError(f"{what}: expected fx,fy,cx,cy (4 values) or a 3x3 matrix (9 values), "
+        raise BadInput(f"{what}: expected fx,fy,cx,cy (4 values) or a 3x3 matrix (9 values), "
                          f"got {numbers.size} values {numbers.tolist()}.")
     if not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise InputError(f"{what}: fx and fy must be > 0 and all values finite, got {K.tolist()}.")
+        raise BadInput(f"{what}: fx and fy must be > 0 and all values finite, got {K.tolist()}.")
     return K
 
 
@@ -74,7 +69,7 @@ def parse_camera_matrix(text):
     try:
         values = [float(v) for v in str(text).replace(" ", "").split(",") if v != ""]
     except ValueError as error:
-        raise InputError(f"--camera-matrix must be fx,fy,cx,cy (numbers), got {text!r}.") from error
+        raise BadInput(f"--camera-matrix must be fx,fy,cx,cy (numbers), got {text!r}.") from error
     return _matrix_from_values(values, f"--camera-matrix {text!r}")
 
 
@@ -110,25 +105,25 @@ def read_camera_file(path, image_id=None):
     """
     path = pathlib.Path(path)
     if not path.is_file():
-        raise InputError(f"Camera file {str(path)!r} does not exist.")
+        raise BadInput(f"Camera file {str(path)!r} does not exist.")
     text = path.read_text()
     if path.suffix.lower() == ".json":
         try:
             data = json.loads(text)
         except json.JSONDecodeError as error:
-            raise InputError(f"Camera file {str(path)!r} is not valid JSON: {error}.") from error
+            raise BadInput(f"Camera file {str(path)!r} is not valid JSON: {error}.") from error
         if isinstance(data, dict) and "camera_matrix" in data:
             return CameraSource(_matrix_from_values(data["camera_matrix"], f"{path}: camera_matrix"))
         if isinstance(data, dict) and all(k in data for k in ("fx", "fy", "cx", "cy")):
             return CameraSource(_matrix_from_values([data[k] for k in ("fx", "fy", "cx", "cy")], str(path)))
-        raise InputError(f"Camera file {str(path)!r} must hold {{\"camera_matrix\": 3x3 or [fx, fy, cx, cy]}} "
+        raise BadInput(f"Camera file {str(path)!r} must hold {{\"camera_matrix\": 3x3 or [fx, fy, cx, cy]}} "
                          "or {\"fx\", \"fy\", \"cx\", \"cy\"}.")
     import yaml
 
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as error:
-        raise InputError(f"Camera file {str(path)!r} is not valid YAML: {error}.") from error
+        raise BadInput(f"Camera file {str(path)!r} is not valid YAML: {error}.") from error
     if isinstance(data, dict) and "cam_K" in data:
         return CameraSource(_matrix_from_values(data["cam_K"], f"{path}: cam_K"))
     entries = {}
@@ -137,11 +132,11 @@ def read_camera_file(path, image_id=None):
             if isinstance(value, dict) and "cam_K" in value:
                 entries[int(key)] = _matrix_from_values(value["cam_K"], f"{path}: entry {key} cam_K")
     if not entries:
-        raise InputError(f"Camera file {str(path)!r} has no cam_K entry; expected a Linemod info.yml "
+        raise BadInput(f"Camera file {str(path)!r} has no cam_K entry; expected a Linemod info.yml "
                          "{img_id: {cam_K: [9 values], depth_scale: ...}}.")
     if image_id is not None:
         if int(image_id) not in entries:
-            raise InputError(f"--image-id {image_id} is not in {str(path)!r} (ids {min(entries)}..{max(entries)}).")
+            raise BadInput(f"--image-id {image_id} is not in {str(path)!r} (ids {min(entries)}..{max(entries)}).")
         return CameraSource(entries[int(image_id)])
     return CameraSource(next(iter(entries.values())), entries)
 
@@ -149,7 +144,7 @@ def read_camera_file(path, image_id=None):
 def camera_source(camera_matrix=None, camera_file=None, image_id=None):
     """The CameraSource of the CLI flags (exactly one of the two must be given)."""
     if (camera_matrix is None) == (camera_file is None):
-        raise InputError("Give the intrinsics with exactly one of --camera-matrix fx,fy,cx,cy or --camera-file FILE.")
+        raise BadInput("Give the intrinsics with exactly one of --camera-matrix fx,fy,cx,cy or --camera-file FILE.")
     if camera_matrix is not None:
         return CameraSource(parse_camera_matrix(camera_matrix))
     return read_camera_file(camera_file, image_id)
@@ -184,7 +179,7 @@ def _cube_from_entry(entry, what):
     values = np.asarray(entry.get("size") if isinstance(entry, dict) else entry, dtype=np.float64).reshape(-1)
     if values.size == 3 and np.all(values > 0):
         return cube_corners(-values / 2.0, values)
-    raise InputError(f"{what}: expected {{min_x.., size_x..}} (mm), {{\"size\": [sx, sy, sz]}} or [sx, sy, sz], "
+    raise BadInput(f"{what}: expected {{min_x.., size_x..}} (mm), {{\"size\": [sx, sy, sz]}} or [sx, sy, sz], "
                      f"got {entry!r}.")
 
 
@@ -209,7 +204,7 @@ def read_cubes(path, num_classes, object_ids=None, default_size=DEFAULT_CUBE_SIZ
         return cubes
     path = pathlib.Path(path)
     if not path.is_file():
-        raise InputError(f"Cube file {str(path)!r} does not exist.")
+        raise BadInput(f"Cube file {str(path)!r} does not exist.")
     if path.suffix.lower() == ".json":
         data = json.loads(path.read_text())
         for key, entry in data.items():
@@ -220,14 +215,14 @@ def read_cubes(path, num_classes, object_ids=None, default_size=DEFAULT_CUBE_SIZ
     info = {int(k): v for k, v in (yaml.safe_load(path.read_text()) or {}).items()}
     if object_ids is None:
         if len(info) != num_classes:
-            raise InputError(f"{path} lists {len(info)} objects for {num_classes} classes; give --object-ids "
+            raise BadInput(f"{path} lists {len(info)} objects for {num_classes} classes; give --object-ids "
                              "with the object id of each class.")
         object_ids = sorted(info)
     if len(object_ids) != num_classes:
-        raise InputError(f"--object-ids has {len(object_ids)} ids for {num_classes} classes.")
+        raise BadInput(f"--object-ids has {len(object_ids)} ids for {num_classes} classes.")
     for c, object_id in enumerate(object_ids):
         if object_id not in info:
-            raise InputError(f"Object id {object_id} is not in {path} (it has {sorted(info)}).")
+            raise BadInput(f"Object id {object_id} is not in {path} (it has {sorted(info)}).")
         cubes[c] = _cube_from_entry(info[object_id], f"{path}: object {object_id}")
     return cubes
 
@@ -255,70 +250,6 @@ def add_model_arguments(parser):
     group.add_argument("--max-detections", type=int, default=None, help="detections per image (default 100)")
 
 
-def _read_config_file(path):
-    path = pathlib.Path(path)
-    if not path.is_file():
-        raise InputError(f"Config file {str(path)!r} does not exist.")
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as error:
-        raise InputError(f"Config file {str(path)!r} is not valid JSON: {error}.") from error
-    if not isinstance(data, dict):
-        raise InputError(f"Config file {str(path)!r} must hold a JSON object.")
-    for key in ("model", "model_config"):
-        if isinstance(data.get(key), dict):
-            return data[key], data
-    return {k: v for k, v in data.items() if k != "class_names"}, data
-
-
-def resolve_weights(weights):
-    """(weights file, config.json or None) from a weights file or a run folder."""
-    path = pathlib.Path(weights)
-    if not path.exists():
-        raise InputError(f"Weights {str(path)!r} do not exist.")
-    if path.is_dir():
-        config = path / CONFIG_FILE
-        if config.is_file():  # a train.py run names its best weights in config.json's "files"
-            try:
-                best = (json.loads(config.read_text()).get("files") or {}).get("best")
-            except (json.JSONDecodeError, AttributeError):
-                best = None
-            if best and (path / best).is_file():
-                return path / best, config
-        for pattern in RUN_WEIGHTS_PATTERNS:
-            found = sorted(path.glob(pattern), key=lambda p: p.stat().st_mtime)
-            if found:
-                config = path / CONFIG_FILE
-                return found[-1], config if config.is_file() else None
-        raise InputError(f"Run folder {str(path)!r} holds no weights file ({', '.join(RUN_WEIGHTS_PATTERNS)}).")
-    config = path.parent / CONFIG_FILE
-    return path, config if config.is_file() else None
-
-
-def model_config(args, config_path=None):
-    """(ModelConfig, the config file's whole dict) from ``--config``/a run's config.json and the flags.
-
-    Flags given on the command line override the file's values.
-    """
-    from efficientpose.config import ModelConfig
-
-    values, extra = {}, {}
-    path = args.config or config_path
-    if path is not None:
-        values, extra = _read_config_file(path)
-    flags = dict(phi=args.phi, num_classes=args.num_classes, scale_subnet=args.scale_subnet, norm=args.norm,
-                 input_size=args.input_size, score_threshold=args.score_threshold,
-                 max_detections=args.max_detections)
-    values = {**values, **{k: v for k, v in flags.items() if v is not None}}
-    if "phi" not in values or "num_classes" not in values:
-        raise InputError("No configuration found for these weights: give --phi and --num-classes "
-                         f"(and --scale-subnet for ePose weights), or --config FILE, or a run folder with {CONFIG_FILE}.")
-    try:
-        return ModelConfig.from_dict(values), extra
-    except (KeyError, ValueError) as error:
-        raise InputError(f"Invalid model configuration: {error}") from error
-
-
 def is_export(path):
     """True for a SavedModel folder, a ``.onnx`` or a ``.tflite`` path."""
     path = pathlib.Path(path)
@@ -326,17 +257,11 @@ def is_export(path):
 
 
 def _keras_model_and_extra(args):
-    import efficientpose as ep
-    from efficientpose.weights import load_weights
+    from efficientpose.runs import load_model
 
-    weights, config_path = resolve_weights(args.weights)
-    cfg, extra = model_config(args, config_path)
-    model = ep.build_from_config(cfg)
-    try:
-        load_weights(model, weights, verbose=False)
-    except FileNotFoundError as error:
-        raise InputError(str(error)) from error
-    return model, weights, extra
+    return load_model(args.weights, args.config, phi=args.phi, num_classes=args.num_classes,
+                      scale_subnet=args.scale_subnet, norm=args.norm, input_size=args.input_size,
+                      score_threshold=args.score_threshold, max_detections=args.max_detections)
 
 
 def load_keras_model(args):
@@ -368,7 +293,7 @@ class Predictor:
 def load_predictor(args):
     """A Predictor for ``--weights``: an export through ExportedModel, else the Keras model."""
     if not pathlib.Path(args.weights).exists():
-        raise InputError(f"Weights {args.weights!r} do not exist.")
+        raise BadInput(f"Weights {args.weights!r} do not exist.")
     if is_export(args.weights):
         from efficientpose.export import ExportedModel
 
@@ -428,21 +353,21 @@ def iter_frames(source, max_frames=None):
     if source.isdigit() and not pathlib.Path(source).exists():
         capture = cv2.VideoCapture(int(source))
         if not capture.isOpened():
-            raise InputError(f"Cannot open webcam {source}.")
+            raise BadInput(f"Cannot open webcam {source}.")
         return max_frames, _capture_frames(capture, f"webcam{source}", max_frames)
     path = pathlib.Path(source)
     if not path.exists():
-        raise InputError(f"Input {source!r} does not exist.")
+        raise BadInput(f"Input {source!r} does not exist.")
     if path.is_dir():
         files = sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file())
         if not files:
-            raise InputError(f"Input folder {source!r} holds no images ({', '.join(IMAGE_EXTENSIONS)}).")
+            raise BadInput(f"Input folder {source!r} holds no images ({', '.join(IMAGE_EXTENSIONS)}).")
         files = files[:max_frames] if max_frames else files
         return len(files), ((p.name, _read_image(p)) for p in files)
     if path.suffix.lower() in VIDEO_EXTENSIONS:
         capture = cv2.VideoCapture(os.fspath(path))
         if not capture.isOpened():
-            raise InputError(f"Cannot open video {source!r}.")
+            raise BadInput(f"Cannot open video {source!r}.")
         count = int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) or None
         total = min(count, max_frames) if (count and max_frames) else (count or max_frames)
         return total, _capture_frames(capture, path.stem, max_frames)
@@ -614,7 +539,7 @@ def main(argv=None):
             c: predictor.class_names.get(c, f"class_{c}") for c in range(predictor.num_classes)}
         object_ids = None if args.object_ids is None else [int(v) for v in args.object_ids.split(",")]
         cubes = read_cubes(args.cubes, predictor.num_classes, object_ids, args.cube_size)
-    except (InputError, FileNotFoundError, ValueError, KeyError) as error:
+    except (BadInput, FileNotFoundError, ValueError, KeyError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     summary = run(predictor, frames, total, camera, args.output, names, cubes, args.score_threshold,
@@ -626,7 +551,7 @@ def main(argv=None):
 
 
 __all__ = [
-    "CameraSource", "InputError", "Predictor", "camera_source", "detection_records", "draw_detections",
+    "CameraSource", "BadInput", "Predictor", "camera_source", "detection_records", "draw_detections",
     "iter_frames", "load_predictor", "main", "parse_camera_matrix", "predict_frame", "read_camera_file",
     "read_cubes", "run",
 ]

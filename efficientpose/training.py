@@ -53,15 +53,22 @@ import time
 import keras
 import numpy as np
 
+from efficientpose.runs import (  # noqa: F401  (re-exported: the run-folder format lives in runs)
+    CHECKPOINT_DIR,
+    CONFIG_FILE,
+    RUN_FORMAT,
+    RUN_VERSION,
+    STATE_FILE,
+    BadInput,
+    load_run_model,
+    read_run_config,
+    read_state,
+)
+
 # === Constants ===
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_NAN = 0, 2, 3
-RUN_FORMAT = "epose-keras-run"
-RUN_VERSION = 1
-CONFIG_FILE = "config.json"
 HISTORY_FILE = "history.csv"
-CHECKPOINT_DIR = "checkpoints"
-STATE_FILE = "state.json"
 TENSORBOARD_DIR = "logs"
 
 # The original's defaults that depend on nothing else.
@@ -90,10 +97,6 @@ RESUME_OVERRIDES = ("epochs", "lr", "workers", "multiprocessing", "max_queue_siz
                     "validation_image_save_path", "strategy")
 # Names of the backbone layers (EfficientNet naming, fixed by the weight contract).
 BACKBONE_PREFIXES = ("stem_", "block")
-
-
-class BadInput(Exception):
-    """A command-line or data error the user can fix; ``main`` prints it and exits with 2."""
 
 
 class NaNLossError(RuntimeError):
@@ -322,61 +325,6 @@ def _write_atomic(path, text):
         if os.path.exists(tmp):
             os.remove(tmp)
         raise
-
-
-def read_run_config(run_dir) -> dict:
-    """The parsed ``config.json`` of a run folder; raises ``BadInput`` if absent or not one."""
-    path = pathlib.Path(run_dir) / CONFIG_FILE
-    if not path.is_file():
-        raise BadInput(f"{run_dir!s} is not a run folder: {path} does not exist")
-    try:
-        config = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as error:
-        raise BadInput(f"cannot read {path}: {error}") from error
-    if config.get("format") != RUN_FORMAT or "model" not in config or "arguments" not in config:
-        raise BadInput(f"{path} is not a training configuration of this project (format {RUN_FORMAT!r})")
-    return config
-
-
-def read_state(run_dir):
-    """The resume state (``checkpoints/state.json``) of a run folder, or None."""
-    path = pathlib.Path(run_dir) / CHECKPOINT_DIR / STATE_FILE
-    if not path.is_file():
-        return None
-    return json.loads(path.read_text(encoding="utf-8"))
-
-
-def load_run_model(run_dir, weights="best"):
-    """Rebuilds the model of a run folder and loads its weights.
-
-    Args:
-        run_dir: a folder written by ``train``.
-        weights: ``"best"`` (the best checkpoint), ``"last"`` (the resume
-            checkpoint of the last finished epoch) or None (no weights).
-    Returns:
-        EfficientPose (``.training``, ``.prediction``, ``.config``).
-    """
-    from efficientpose.config import ModelConfig
-    from efficientpose.model import build_from_config
-
-    config = read_run_config(run_dir)
-    model = build_from_config(ModelConfig.from_dict(config["model"]))
-    run_dir = pathlib.Path(run_dir)
-    if weights == "best":
-        path = run_dir / config["files"]["best"]
-        if not path.is_file():
-            raise FileNotFoundError(f"{path} does not exist (no best checkpoint was written); try weights='last'.")
-        from efficientpose.weights import load_weights
-
-        load_weights(model, path, verbose=False)
-    elif weights == "last":
-        state = read_state(run_dir)
-        if state is None:
-            raise FileNotFoundError(f"{run_dir / CHECKPOINT_DIR / STATE_FILE} does not exist (no epoch finished).")
-        model.training.load_weights(run_dir / CHECKPOINT_DIR / state["weights"], skip_mismatch=True)
-    elif weights is not None:
-        raise ValueError(f"weights must be 'best', 'last' or None, got {weights!r}.")
-    return model
 
 
 # === Data ===

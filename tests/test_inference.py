@@ -128,7 +128,7 @@ def test_camera_files(tmp_path):
 
 @pytest.mark.parametrize("value", ["1,2,3", "a,b,c,d", "-5,1,1,1", "1,2,3,4,5", "nan,1,1,1"])
 def test_malformed_camera_matrix_raises(value):
-    with pytest.raises(inf.InputError, match="camera-matrix"):
+    with pytest.raises(inf.BadInput, match="camera-matrix"):
         inf.parse_camera_matrix(value)
 
 
@@ -182,5 +182,5 @@ def test_read_cubes(tmp_path):
     cubes = inf.read_cubes(info, NUM_CLASSES, object_ids=[9, 5])
     assert np.ptp(cubes[1], axis=0).tolist() == [2.0, 4.0, 6.0]
     assert cubes[1][0].tolist() == [-1.0, -2.0, -3.0]
-    with pytest.raises(inf.InputError, match="Object id 4"):
+    with pytest.raises(inf.BadInput, match="Object id 4"):
         inf.read_cubes(info, NUM_CLASSES, object_ids=[4, 5])

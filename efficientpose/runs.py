@@ -1,0 +1,176 @@
+"""The run folder written by ``train.py``, and models rebuilt from weights.
+
+One place for the run-folder format (``config.json``, the checkpoints) and
+for turning what a user passes as ``--weights`` (an original ``.h5``, this
+project's weights file, a run folder) into a model: training resumes from
+it, and ``evaluate.py`` and ``inference.py`` rebuild from it.
+
+``config.json`` holds ``{"format": RUN_FORMAT, "version": RUN_VERSION,
+"model": ModelConfig fields, "dataset": {...}, "arguments": {...},
+"files": {"best": "<best weights file>", ...}}``.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+RUN_FORMAT = "epose-keras-run"
+RUN_VERSION = 1
+CONFIG_FILE = "config.json"
+CHECKPOINT_DIR = "checkpoints"
+STATE_FILE = "state.json"
+# Weights looked for in a folder without a run config, in this order (newest file of the first match).
+WEIGHTS_PATTERNS = ("*best*.h5", "*best*.keras", "*.weights.h5", "*.h5", "*.keras")
+
+
+class BadInput(ValueError):
+    """A command-line or data error the user can fix; the scripts print it and exit with code 2."""
+
+
+def read_run_config(run_dir) -> dict:
+    """The parsed ``config.json`` of a run folder; raises ``BadInput`` if absent or not one."""
+    path = pathlib.Path(run_dir) / CONFIG_FILE
+    if not path.is_file():
+        raise BadInput(f"{run_dir!s} is not a run folder: {path} does not exist")
+    try:
+        config = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as error:
+        raise BadInput(f"cannot read {path}: {error}") from error
+    if not isinstance(config, dict) or config.get("format") != RUN_FORMAT or "model" not in config:
+        raise BadInput(f"{path} is not a training configuration of this project (format {RUN_FORMAT!r})")
+    return config
+
+
+def read_state(run_dir):
+    """The resume state (``checkpoints/state.json``) of a run folder, or None."""
+    path = pathlib.Path(run_dir) / CHECKPOINT_DIR / STATE_FILE
+    if not path.is_file():
+        return None
+    return json.loads(path.read_text(encoding="utf-8"))
+
+
+def load_run_model(run_dir, weights="best"):
+    """Rebuilds the model of a run folder and loads its weights.
+
+    Args:
+        run_dir: a folder written by ``train``.
+        weights: ``"best"`` (the best checkpoint), ``"last"`` (the resume
+            checkpoint of the last finished epoch) or None (no weights).
+    Returns:
+        EfficientPose (``.training``, ``.prediction``, ``.config``).
+    """
+    from efficientpose.config import ModelConfig
+    from efficientpose.model import build_from_config
+
+    config = read_run_config(run_dir)
+    model = build_from_config(ModelConfig.from_dict(config["model"]))
+    run_dir = pathlib.Path(run_dir)
+    if weights == "best":
+        path = run_dir / config["files"]["best"]
+        if not path.is_file():
+            raise FileNotFoundError(f"{path} does not exist (no best checkpoint was written); try weights='last'.")
+        from efficientpose.weights import load_weights
+
+        load_weights(model, path, verbose=False)
+    elif weights == "last":
+        state = read_state(run_dir)
+        if state is None:
+            raise FileNotFoundError(f"{run_dir / CHECKPOINT_DIR / STATE_FILE} does not exist (no epoch finished).")
+        model.training.load_weights(run_dir / CHECKPOINT_DIR / state["weights"], skip_mismatch=True)
+    elif weights is not None:
+        raise ValueError(f"weights must be 'best', 'last' or None, got {weights!r}.")
+    return model
+
+
+def _read_json_object(path):
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise BadInput(f"Config file {str(path)!r} does not exist.")
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as error:
+        raise BadInput(f"Config file {str(path)!r} is not valid JSON: {error}.") from error
+    if not isinstance(data, dict):
+        raise BadInput(f"Config file {str(path)!r} must hold a JSON object.")
+    return data
+
+
+def resolve_weights(weights):
+    """(weights file, config.json path or None) of a weights file or a run folder.
+
+    A run folder gives the best weights its ``config.json`` names; another
+    folder the newest file matching ``WEIGHTS_PATTERNS``; a file gives
+    itself, with the ``config.json`` beside it if there is one.
+    """
+    path = pathlib.Path(weights)
+    if not path.exists():
+        raise BadInput(f"Weights {str(path)!r} do not exist.")
+    config = (path if path.is_dir() else path.parent) / CONFIG_FILE
+    config = config if config.is_file() else None
+    if not path.is_dir():
+        return path, config
+    if config is not None:
+        best = (_read_json_object(config).get("files") or {}).get("best")
+        if best and (path / best).is_file():
+            return path / best, config
+    for pattern in WEIGHTS_PATTERNS:
+        found = sorted(path.glob(pattern), key=lambda p: p.stat().st_mtime)
+        if found:
+            return found[-1], config
+    raise BadInput(f"Run folder {str(path)!r} holds no weights file ({', '.join(WEIGHTS_PATTERNS)}).")
+
+
+def model_config(config_path=None, **overrides):
+    """(ModelConfig, the config file's whole dict) from a config file and overrides.
+
+    Args:
+        config_path: a run's ``config.json`` (its ``"model"`` entry), or a
+            JSON object of ModelConfig fields; None for overrides only.
+        **overrides: ModelConfig fields; None values are ignored, others
+            win over the file's.
+    Raises:
+        BadInput: no phi / num_classes anywhere, or an invalid configuration.
+    """
+    from efficientpose.config import ModelConfig
+
+    values, whole = {}, {}
+    if config_path is not None:
+        whole = _read_json_object(config_path)
+        nested = next((whole[k] for k in ("model", "model_config") if isinstance(whole.get(k), dict)), None)
+        values = dict(nested) if nested is not None else {k: v for k, v in whole.items() if k != "class_names"}
+    values.update({k: v for k, v in overrides.items() if v is not None})
+    if "phi" not in values or "num_classes" not in values:
+        raise BadInput("No configuration found for these weights: give --phi and --num-classes "
+                       f"(and --scale-subnet for ePose weights), or a run folder with {CONFIG_FILE}.")
+    try:
+        return ModelConfig.from_dict(values), whole
+    except (KeyError, ValueError) as error:
+        raise BadInput(f"Invalid model configuration: {error}") from error
+
+
+def load_model(weights, config_path=None, **overrides):
+    """Builds the model that ``weights`` were trained as, and loads them.
+
+    Args:
+        weights: an original or our ``.h5``, a ``.keras``/``.weights.h5``
+            file, or a run folder.
+        config_path: a config file to use instead of the run's ``config.json``.
+        **overrides: ModelConfig fields (``phi``, ``num_classes``,
+            ``scale_subnet``, ``norm``, ``score_threshold``, ...); None is ignored.
+    Returns:
+        (EfficientPose, weights file, the config file's dict).
+    Raises:
+        BadInput: missing weights, no configuration, weights of another configuration.
+    """
+    from efficientpose.model import build_from_config
+    from efficientpose.weights import load_weights
+
+    path, found_config = resolve_weights(weights)
+    cfg, whole = model_config(config_path or found_config, **overrides)
+    model = build_from_config(cfg)
+    try:
+        load_weights(model, path, verbose=False)
+    except (FileNotFoundError, ValueError) as error:
+        raise BadInput(f"--weights {path}: {error}") from error
+    return model, path, whole
