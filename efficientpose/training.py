@@ -136,13 +136,14 @@ def _positive_float(text):
     return value
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of ``train.py`` (the original's options first, then ePose's and ours)."""
-    stamp = time.strftime("%d_%m_%Y_%H_%M_%S")
-    parser = argparse.ArgumentParser(
-        prog="train.py", description="Train EfficientPose / ePose (Keras 3) on Linemod, Occlusion, nuScenes or KITTI.")
+def add_dataset_subcommands(parser, prog):
+    """The dataset subcommands shared by ``train.py`` and ``evaluate.py``.
+
+    ``linemod [PATH] [--object-id N]``, ``occlusion PATH``, ``nuscenes DATAROOT ...``
+    and ``kitti ROOT ...``; the chosen one is ``args.dataset_type``.
+    """
     sub = parser.add_subparsers(dest="dataset_type", metavar="{linemod,occlusion,nuscenes,kitti}",
-                                help="dataset; each has its own arguments (train.py linemod -h)")
+                                help=f"dataset; each has its own arguments ({prog} linemod -h)")
 
     linemod = sub.add_parser("linemod", help="one Linemod object (Linemod_preprocessed layout)")
     linemod.add_argument("linemod_path", nargs="?", default=None,
@@ -167,6 +168,16 @@ def build_parser() -> argparse.ArgumentParser:
     kitti.add_argument("--train-split", default="train", help="ImageSets split for training (default train)")
     kitti.add_argument("--val-split", default="val", help="ImageSets split for evaluation (default val)")
     kitti.add_argument("--classes", nargs="+", default=None, help="KITTI types (default Car Pedestrian Cyclist)")
+
+    return sub
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``train.py`` (the original's options first, then ePose's and ours)."""
+    stamp = time.strftime("%d_%m_%Y_%H_%M_%S")
+    parser = argparse.ArgumentParser(
+        prog="train.py", description="Train EfficientPose / ePose (Keras 3) on Linemod, Occlusion, nuScenes or KITTI.")
+    add_dataset_subcommands(parser, "train.py")
 
     # === The original's options ===
     parser.add_argument("--weights", help="initial weights: 'imagenet' (backbone) or an .h5 file "

@@ -421,3 +421,36 @@ def evaluate_kitti(
         "num_ground_truth": counts,
         "min_overlaps": {name: overlaps_table[name] for name in classes},
     }
+
+
+def evaluate_generator(prediction_model, generator, score_threshold=0.5, max_images=None):
+    """KITTI 3D AP|R40 of a prediction model on a ``generators.kitti.KittiGenerator``.
+
+    Each detection's size is its class prior times the predicted scale (the
+    prior alone without a scaling output); poses go back to KITTI label
+    arrays with ``generators.kitti.poses_to_objects``.
+
+    Returns:
+        dict as ``evaluate_kitti``.
+    """
+    from eval.evaluate import interpret_outputs
+    from generators.kitti import poses_to_objects, split_projection
+
+    priors = np.asarray(generator.get_class_priors(), dtype=np.float64)
+    count = generator.size() if max_images is None else min(int(max_images), generator.size())
+    predictions, ground_truth = [], []
+    for index in range(count):
+        image, scale = generator.preprocess_image(generator.load_image(index))
+        camera = generator.get_camera_parameter_input(generator.load_camera_matrix(index), scale,
+                                                      generator.get_translation_scale_norm())
+        out = interpret_outputs(prediction_model.predict_on_batch([image[None], camera[None]]))
+        keep = out["scores"] > score_threshold
+        labels = out["labels"][keep]
+        sizes = priors[labels] * (out["scalings"][keep] if out["scalings"] is not None else 1.0)
+        _, offset = split_projection(generator.images[index].projection)
+        predictions.append(poses_to_objects(
+            labels, out["scores"][keep], out["rotations"][keep] * math.pi, out["translations"][keep], sizes,
+            generator.class_to_name, offset, units_per_metre=generator.units_per_metre,
+            bboxes=out["boxes"][keep] / scale))
+        ground_truth.append(generator.ground_truth[index])
+    return evaluate_kitti(predictions, ground_truth)
