@@ -27,27 +27,26 @@ def run(phi=0, runs=15, warmup=3):
     import keras
 
     import efficientpose as ep
-    from benchmarks.timing import time_calls
+    from benchmarks.timing import time_interleaved
 
     size = ep.PHI_TABLE[phi]["input_size"]
     rng = np.random.default_rng(0)
     image = rng.standard_normal((1, size, size, 3)).astype(np.float32)
     camera = np.array([[572.4, 573.6, 325.3, 242.0, 1000.0, size / 640]], np.float32)
-    results = {}
 
     b0 = keras.applications.EfficientNetB0(weights=None, input_shape=(size, size, 3))
-    call = _compiled(b0)
-    results["keras.applications.EfficientNetB0 (baseline)"] = time_calls(lambda: call(image).numpy(), runs, warmup)
-
+    baseline = _compiled(b0)
+    calls = {"keras.applications.EfficientNetB0 (baseline)": lambda: baseline(image).numpy()}
     variants = {
         f"EfficientPose phi {phi} prediction": dict(),
         f"ePose phi {phi} prediction (BN, scale subnet)": dict(scale_subnet=True, norm="batch"),
         f"EfficientPose phi {phi} + scale subnet (GN)": dict(scale_subnet=True),
     }
     for name, kwargs in variants.items():
-        model = ep.build_efficientpose(phi, 1, **kwargs).prediction
-        call = _compiled(model)
-        results[name] = time_calls(lambda: [o.numpy() for o in call(image, camera)], runs, warmup)
+        call = _compiled(ep.build_efficientpose(phi, 1, **kwargs).prediction)
+        calls[name] = lambda call=call: [o.numpy() for o in call(image, camera)]
+    # One call of each graph per round: every graph sees the same load of a shared machine.
+    results = time_interleaved(calls, runs, warmup)
     return results
 
 

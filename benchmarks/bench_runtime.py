@@ -23,11 +23,11 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import tempfile
-import time
 
 import numpy as np
+
+from benchmarks.timing import time_interleaved
 
 RUNTIMES = ("keras", "onnxruntime", "tflite")
 VARIANTS = {
@@ -144,26 +144,14 @@ def pipeline(variant, runtime, folder, weights=None):
     return preprocess, network, postprocess
 
 
-def _stats(samples):
-    return {"median": statistics.median(samples), "min": min(samples), "max": max(samples), "runs": len(samples)}
-
-
 def time_paired(fn, baseline, runs, warmup):
     """Times ``fn`` and ``baseline`` alternately, so both see the same load of a shared machine.
 
     Returns:
         (stats of fn, stats of baseline), each dict median/min/max (seconds)/runs.
     """
-    for _ in range(warmup):
-        fn()
-        baseline()
-    samples, base = [], []
-    for _ in range(runs):
-        for call, out in ((fn, samples), (baseline, base)):
-            start = time.perf_counter()
-            call()
-            out.append(time.perf_counter() - start)
-    return _stats(samples), _stats(base)
+    stats = time_interleaved({"fn": fn, "baseline": baseline}, runs, warmup)
+    return stats["fn"], stats["baseline"]
 
 
 def measure(preprocess, network, postprocess, runs, warmup, rgb, baseline):

@@ -27,3 +27,27 @@ def format_row(name, stats, baseline=None):
     ratio = f"{stats['median'] / baseline['median']:6.2f}x" if baseline else "   base"
     return (f"{name:<44} median {stats['median'] * 1e3:8.1f} ms  min {stats['min'] * 1e3:8.1f}  "
             f"max {stats['max'] * 1e3:8.1f}  {ratio}")
+
+
+def time_interleaved(fns, runs=15, warmup=3):
+    """Times several callables in turn, one call of each per round.
+
+    On a shared, noisy machine every callable then sees the same load, so
+    ratios of medians are fair even when absolute times drift.
+
+    Args:
+        fns: dict name -> callable.
+    Returns:
+        dict name -> ``{"median", "min", "max", "runs"}`` (seconds).
+    """
+    for _ in range(warmup):
+        for fn in fns.values():
+            fn()
+    samples = {name: [] for name in fns}
+    for _ in range(runs):
+        for name, fn in fns.items():
+            start = time.perf_counter()
+            fn()
+            samples[name].append(time.perf_counter() - start)
+    return {name: {"median": statistics.median(s), "min": min(s), "max": max(s), "runs": runs}
+            for name, s in samples.items()}

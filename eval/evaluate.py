@@ -578,11 +578,18 @@ def _jsonable(value):
 
 
 def write_report(result: dict, path) -> None:
-    """Writes the evaluation dict as strict JSON (NaN -> null)."""
+    """Writes the evaluation dict as strict JSON (NaN -> null), atomically.
+
+    The text is written to a temporary file beside ``path`` and renamed, so an
+    interrupted run never leaves a half-written report in place of a good one.
+    """
     folder = os.path.dirname(os.path.abspath(str(path)))
     os.makedirs(folder, exist_ok=True)
-    with open(path, "w", encoding="utf-8") as handle:
-        json.dump(_jsonable(result), handle, indent=2, allow_nan=False)
+    text = json.dumps(_jsonable(result), indent=2, allow_nan=False)
+    temporary = f"{path}.tmp-{os.getpid()}"
+    with open(temporary, "w", encoding="utf-8") as handle:
+        handle.write(text)
+    os.replace(temporary, path)
 
 
 def _cube_edges(cube):
