@@ -1,6 +1,11 @@
 """Benchmarks of ePose for Keras 3; each prints medians and ratios to a baseline measured in the same run.
 
     python benchmark.py model        # prediction latency vs keras.applications.EfficientNetB0
+    python benchmark.py runtime      # pre/post-processing and network in Keras, ONNX Runtime, TFLite
+    python benchmark.py train        # training images/s and peak memory
+    python benchmark.py generator    # data generator batches/s vs a training step
+    python benchmark.py metrics      # ADD-S with a KD-tree vs brute force
+    python benchmark.py synthetic    # synthetic renderer images/s
 """
 
 import sys
@@ -8,6 +13,10 @@ import sys
 BENCHMARKS = {
     "model": "benchmarks.bench_model",
     "runtime": "benchmarks.bench_runtime",
+    "train": "benchmarks.bench_train",
+    "generator": "benchmarks.bench_generator",
+    "metrics": "benchmarks.bench_metrics",
+    "synthetic": "benchmarks.bench_synthetic",
 }
 
 
