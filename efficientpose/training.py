@@ -216,8 +216,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--scale-activation", choices=("linear", "exp_offset"), default="linear",
                         help="scale = raw (ePose) or exp(raw) + offset (bounded below)")
     parser.add_argument("--scale-offset", type=float, default=0.2, help="offset of exp_offset (default 0.2)")
-    parser.add_argument("--loss-points", choices=("mesh", "cube"), default="mesh",
-                        help="loss points: mesh samples (original) or the 8 cube corners (ePose)")
+    parser.add_argument("--loss-points", choices=("mesh", "cube"), default=None,
+                        help="loss points: mesh samples (original; the default for Linemod and Occlusion) "
+                             "or the 8 cube corners (ePose; the default with --one-class, nuScenes and KITTI)")
     parser.add_argument("--num-loss-points", type=_positive_int, default=500,
                         help="mesh points of the loss with --loss-points mesh (default 500)")
     parser.add_argument("--one-class", action="store_true", help="occlusion: all objects one class (ePose)")
@@ -280,7 +281,10 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 def validate_args(args) -> None:
-    """Checks what can be checked without TensorFlow; raises ``BadInput``."""
+    """Checks what can be checked without TensorFlow, fills dataset-dependent defaults; raises ``BadInput``."""
+    if args.loss_points is None:
+        no_mesh = args.dataset_type in ("nuscenes", "kitti") or args.one_class
+        args.loss_points = "cube" if no_mesh else "mesh"
     if args.workers < 0:
         raise BadInput(f"--workers must be >= 0, got {args.workers}")
     if not 0.0 <= args.score_threshold <= 1.0:

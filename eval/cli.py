@@ -48,8 +48,9 @@ def _generator_args(args, run_config):
     values = dict(
         phi=args.phi if args.phi is not None else saved.get("phi", 0),
         image_size=args.image_size or saved.get("image_size"),
-        batch_size=1, loss_points=saved.get("loss_points", "cube" if args.dataset_type in ("nuscenes", "kitti")
-                                             else "mesh"),
+        batch_size=1,
+        loss_points=saved.get("loss_points") or (
+            "cube" if args.dataset_type in ("nuscenes", "kitti") or args.one_class else "mesh"),
         num_loss_points=saved.get("num_loss_points", 500), scale_subnet=bool(args.scale_subnet),
         seed=0, no_6dof_augmentation=True, no_color_augmentation=True,
         one_class=args.one_class or bool(saved.get("one_class", False)),
