@@ -37,7 +37,7 @@ import numpy as np
 
 from eval.kitti import DIFFICULTIES, difficulty_levels
 from generators import boxes3d
-from generators.nuscenes import DrivingGenerator, prior_sizes
+from generators.nuscenes import DrivingGenerator, annotation_priors
 
 # === Dataset facts as data ===
 
@@ -484,12 +484,7 @@ class KittiGenerator(DrivingGenerator):
             print(self.filter_report)
         self._pure_annotations = data["annotations"]
         if size_priors is None:
-            kept = self._pure_annotations
-            size_priors = prior_sizes(
-                np.concatenate([a["sizes"] for a in kept]) if kept else np.zeros((0, 3)),
-                np.concatenate([a["labels"] for a in kept]) if kept else np.zeros(0, dtype=np.int64),
-                len(classes),
-            )
+            size_priors = annotation_priors(self._pure_annotations, len(classes))
         self._images = [image.image_path for image in self.images]
         self._image_sizes = [image.image_size for image in self.images]
         self._camera_matrices = [image.camera_matrix for image in self.images]

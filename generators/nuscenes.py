@@ -485,6 +485,17 @@ def prior_sizes(sizes, labels, num_classes, fallback_sizes=None, fallback_labels
     return priors
 
 
+def annotation_priors(annotations, num_classes, fallback_sizes=None, fallback_labels=None):
+    """``prior_sizes`` of the kept boxes of per-image annotation dicts (``sizes``, ``labels``)."""
+    sizes = [a["sizes"] for a in annotations]
+    labels = [a["labels"] for a in annotations]
+    return prior_sizes(
+        np.concatenate(sizes) if sizes else np.zeros((0, 3)),
+        np.concatenate(labels) if labels else np.zeros(0, dtype=np.int64),
+        num_classes, fallback_sizes, fallback_labels,
+    )
+
+
 def pose_annotations(annotations, class_priors, symmetric_labels, units_per_metre=1.0):
     """Pure annotations (metres) -> the layout of ``generators.common``.
 
@@ -653,14 +664,8 @@ class NuScenesGenerator(DrivingGenerator):
             print(self.filter_report)
         self._pure_annotations = data["annotations"]
         if size_priors is None:
-            kept = self._pure_annotations
-            size_priors = prior_sizes(
-                np.concatenate([a["sizes"] for a in kept]) if kept else np.zeros((0, 3)),
-                np.concatenate([a["labels"] for a in kept]) if kept else np.zeros(0, dtype=np.int64),
-                len(classes),
-                data["all_sizes"][:, [1, 0, 2]],
-                data["all_labels"],
-            )
+            size_priors = annotation_priors(self._pure_annotations, len(classes),
+                                            data["all_sizes"][:, [1, 0, 2]], data["all_labels"])
         self._images = [image_path(dataroot, frame) for frame in self.frames]
         self._image_sizes = [frame["image_size"] for frame in self.frames]
         self._camera_matrices = [frame["camera_matrix"] for frame in self.frames]
