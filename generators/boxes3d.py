@@ -304,3 +304,25 @@ def cube_masks(corners_2d, depths, image_shape):
         hull = cv2.convexHull(np.round(pts).astype(np.int32))
         cv2.fillConvexPoly(mask, hull, int(index + 1))
     return mask
+
+
+def apply_drop_rules(failures, rules):
+    """First-failing-rule filter: each box is counted under the first rule it fails.
+
+    Args:
+        failures: dict rule -> (N,) bool, True where the box fails the rule.
+        rules: rule names in the order they are applied.
+    Returns:
+        (keep (K,) int indices of the boxes that pass every rule,
+         counts {rule: boxes dropped by it, "kept": K}).
+    """
+    alive = None
+    counts = {}
+    for rule in rules:
+        failed = np.asarray(failures[rule], dtype=bool)
+        alive = np.ones(failed.shape, dtype=bool) if alive is None else alive
+        dropped = alive & failed
+        counts[rule] = int(dropped.sum())
+        alive &= ~dropped
+    counts["kept"] = int(alive.sum())
+    return np.flatnonzero(alive), counts

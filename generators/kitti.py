@@ -269,14 +269,7 @@ def frame_annotations(objects, projection, image_size, class_names=DEFAULT_CLASS
         "difficulty": np.zeros(n, dtype=bool) if limit is None else ~((difficulty >= 0) & (difficulty <= limit)),
         "behind_camera": centres[:, 2] <= min_depth,
     }
-    alive = np.ones(n, dtype=bool)
-    counts = {}
-    for rule in DROP_RULES:
-        dropped = alive & failures[rule]
-        counts[rule] = int(dropped.sum())
-        alive &= ~dropped
-    counts["kept"] = int(alive.sum())
-    keep = np.flatnonzero(alive)
+    keep, counts = boxes3d.apply_drop_rules(failures, DROP_RULES)
     annotations = {
         "labels": labels[keep],
         "bboxes": boxes3d.clip_boxes(bbox[keep], image_size),

@@ -330,14 +330,7 @@ def frame_annotations(frame, boxes, class_names=DETECTION_CLASSES, box_filter=Vi
         "behind_camera": ~projection["in_front"],
         "outside_image": projection["inside_fraction"] < box_filter.min_inside_fraction,
     }
-    alive = np.ones(n, dtype=bool)
-    counts = {}
-    for rule in DROP_RULES:
-        dropped = alive & failures[rule]
-        counts[rule] = int(dropped.sum())
-        alive &= ~dropped
-    counts["kept"] = int(alive.sum())
-    keep = np.flatnonzero(alive)
+    keep, counts = boxes3d.apply_drop_rules(failures, DROP_RULES)
     centres = posed["translation"][keep]
     annotations = {
         "labels": labels[keep],
