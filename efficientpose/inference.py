@@ -305,8 +305,9 @@ def load_predictor(args):
                          description=f"{model.format} export {args.weights}")
     model, weights, extra = _keras_model_and_extra(args)
     cfg = model.config
-    names = extra.get("class_names") or {}
-    names = dict(enumerate(names)) if isinstance(names, list) else {int(k): v for k, v in names.items()}
+    from efficientpose.runs import class_names
+
+    names = class_names(extra)
     return Predictor(model.predict, cfg.image_size, cfg.num_classes, cfg.translation_scale_norm, names,
                      description=f"Keras phi {cfg.phi}, {cfg.num_classes} classes, weights {weights}")
 

@@ -83,6 +83,14 @@ def load_run_model(run_dir, weights="best"):
     return model
 
 
+def class_names(config) -> dict:
+    """{class id: name} of a run's ``config.json`` dict (or a file with ``class_names``); {} if none."""
+    names = (config or {}).get("class_names") or ((config or {}).get("dataset") or {}).get("class_to_name") or {}
+    if isinstance(names, list):
+        return dict(enumerate(names))
+    return {int(k): str(v) for k, v in names.items()}
+
+
 def _read_json_object(path):
     path = pathlib.Path(path)
     if not path.is_file():

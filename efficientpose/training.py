@@ -446,6 +446,10 @@ def create_generators(args) -> dict:
         in order, no augmentation), the latter with the training split's
         class priors. Raises ``BadInput`` as ``create_generator``.
     """
+    if args.dataset_type == "linemod" and args.linemod_path is None:
+        from generators.default_data import default_linemod_path
+
+        args.linemod_path = str(default_linemod_path())  # once, and recorded in config.json
     train = create_generator(args, train=True)
     validation = create_generator(args, train=False, size_priors=getattr(train, "size_priors_m", None))
     return {"train": train, "validation": validation}
@@ -860,10 +864,10 @@ def train(argv=None, extra_callbacks=()) -> TrainResult:
 
     # === Generators ===
     print("Creating the generators ...", flush=True)
+    synthetic = args.dataset_type == "linemod" and args.linemod_path is None
     generators = create_generators(args)
     train_generator, validation_generator = generators["train"], generators["validation"]
     if args.steps is None:
-        synthetic = args.dataset_type == "linemod" and args.linemod_path is None
         args.steps = len(train_generator) if synthetic else ORIGINAL_STEPS
         print(f"--steps not given: {args.steps} steps per epoch"
               + (f" (one pass over the {train_generator.size()} training images)" if synthetic else ""))
