@@ -18,6 +18,8 @@ import string
 
 from keras import initializers, layers
 
+from efficientpose.layers import BatchNormalization
+
 # (width coefficient, depth coefficient) per variant.
 VARIANTS = {
     "B0": (1.0, 1.0),
@@ -71,7 +73,7 @@ def round_repeats(repeats, depth_coefficient):
 
 
 def _batch_norm(name, freeze_bn):
-    return layers.BatchNormalization(axis=-1, name=name, trainable=not freeze_bn)
+    return BatchNormalization(axis=-1, name=name, trainable=not freeze_bn)
 
 
 def mb_conv_block(x, args: BlockArgs, drop_rate, prefix, freeze_bn=False):

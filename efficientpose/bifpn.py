@@ -18,7 +18,7 @@ from __future__ import annotations
 from keras import layers
 
 from efficientpose.config import BN_EPSILON, BN_MOMENTUM
-from efficientpose.layers import WeightedAdd
+from efficientpose.layers import BatchNormalization, WeightedAdd
 from efficientpose.naming import keras_name
 
 # One fusion node: its level, the references it fuses at that level and the
@@ -41,7 +41,7 @@ CELL_OUTPUT_NODES = (3, 2, 1, 0, 7)
 
 
 def _bn(name, freeze_bn):
-    return layers.BatchNormalization(
+    return BatchNormalization(
         momentum=BN_MOMENTUM, epsilon=BN_EPSILON, name=keras_name(name), trainable=not freeze_bn
     )
 

@@ -27,6 +27,7 @@ import keras
 from keras import initializers, layers, ops
 
 from efficientpose.config import BN_EPSILON, BN_MOMENTUM, GN_EPSILON
+from efficientpose.layers import BatchNormalization
 
 LEVELS = (3, 4, 5, 6, 7)
 
@@ -134,7 +135,7 @@ class Head(keras.layers.Layer):
 
     def _norm_layer(self, name):
         if self.norm == "batch":
-            return layers.BatchNormalization(
+            return BatchNormalization(
                 momentum=BN_MOMENTUM, epsilon=BN_EPSILON, name=name, trainable=not self.freeze_bn
             )
         return layers.GroupNormalization(groups=self.gn_groups, axis=-1, epsilon=GN_EPSILON, name=name)
