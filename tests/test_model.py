@@ -266,3 +266,26 @@ def test_outputs_stay_float32_under_mixed_precision():
     assert model.training.get_layer("box_net").compute_dtype == "float16"
     result = model.predict(*_inputs(128))
     assert result["translations"].dtype == np.float32 and result["labels"].dtype == np.int32
+
+
+def test_fused_batch_norm_trains_as_keras_batch_norm():
+    from efficientpose.layers import BatchNormalization
+
+    x = np.random.default_rng(5).normal(2.0, 3.0, (2, 6, 5, 8)).astype(np.float32)
+    ours, reference = BatchNormalization(momentum=0.9, epsilon=1e-4), keras.layers.BatchNormalization(
+        momentum=0.9, epsilon=1e-4)
+    for layer in (ours, reference):
+        layer.build(x.shape)
+        layer.gamma.assign(np.linspace(0.5, 2.0, 8).astype(np.float32))
+        layer.beta.assign(np.linspace(-1.0, 1.0, 8).astype(np.float32))
+    np.testing.assert_allclose(np.asarray(ours(x, training=True)), np.asarray(reference(x, training=True)),
+                               atol=1e-4)
+    np.testing.assert_allclose(ours.moving_mean.numpy(), reference.moving_mean.numpy(), rtol=1e-5)
+    np.testing.assert_allclose(ours.moving_variance.numpy(), reference.moving_variance.numpy(), rtol=1e-4)
+    np.testing.assert_allclose(np.asarray(ours(x, training=False)), np.asarray(reference(x, training=False)),
+                               atol=1e-5)
+    frozen_mean = ours.moving_mean.numpy()
+    ours.trainable = False  # freeze_bn: inference statistics even in training
+    np.testing.assert_allclose(np.asarray(ours(x, training=True)), np.asarray(reference(x, training=False)),
+                               atol=1e-5)
+    np.testing.assert_array_equal(ours.moving_mean.numpy(), frozen_mean)
