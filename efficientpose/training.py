@@ -373,19 +373,14 @@ class StepDataset(keras.utils.PyDataset):
     def _order(self, data_pass):
         order = self._orders.get(data_pass)
         if order is None:
-            order = np.arange(self.generator.size())
-            if self.generator.shuffle:
-                np.random.default_rng((self.generator.seed, 0, data_pass)).shuffle(order)
+            order = self.generator.epoch_order(data_pass)
             self._orders = {data_pass: order, **{k: v for k, v in self._orders.items() if k >= data_pass - 1}}
         return order
 
     def __getitem__(self, index):
-        batches = len(self.generator)
-        data_pass, batch = divmod(self.epoch * self.steps + int(index), batches)
-        order = self._order(data_pass)
-        size, bs = len(order), self.generator.batch_size
-        group = [int(order[k % size]) for k in range(batch * bs, batch * bs + bs)]
-        rng = np.random.default_rng((self.generator.seed, 1, data_pass, batch))
+        data_pass, batch = divmod(self.epoch * self.steps + int(index), len(self.generator))
+        group = self.generator.batch_group(self._order(data_pass), batch)
+        rng = self.generator.augmentation_rng(data_pass, batch)
         inputs, targets = self.generator.compute_inputs_targets(group, rng=rng)
         return tuple(inputs), targets
 

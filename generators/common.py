@@ -278,7 +278,7 @@ class Generator(keras.utils.PyDataset):
 
         # === Order ===
         self._epoch = 0
-        self._order = self._epoch_order(0)
+        self._order = self.epoch_order(0)
 
     # === Class tables ===
     def _build_class_tables(self):
@@ -373,7 +373,8 @@ class Generator(keras.utils.PyDataset):
         return annotations
 
     # === Order and PyDataset protocol ===
-    def _epoch_order(self, epoch):
+    def epoch_order(self, epoch):
+        """Image order of pass ``epoch`` over the data (shuffled with the seed when ``shuffle``)."""
         order = np.arange(self.size())
         if self.shuffle:
             np.random.default_rng((self.seed, 0, epoch)).shuffle(order)
@@ -383,14 +384,22 @@ class Generator(keras.utils.PyDataset):
         """Number of batches per epoch (the last one wraps around to stay full)."""
         return math.ceil(self.size() / self.batch_size)
 
+    def batch_group(self, order, index):
+        """Image indices of batch ``index`` of a pass with image ``order`` (wrapping around)."""
+        start = (index % len(self)) * self.batch_size
+        return [int(order[k % self.size()]) for k in range(start, start + self.batch_size)]
+
+    def augmentation_rng(self, epoch, index):
+        """The random generator of batch ``index`` of pass ``epoch``: the same in any worker."""
+        return np.random.default_rng((self.seed, 1, epoch, index % len(self)))
+
     def batch_indices(self, index):
         """Image indices of batch ``index`` in the current epoch."""
-        start = (index % len(self)) * self.batch_size
-        return [int(self._order[k % self.size()]) for k in range(start, start + self.batch_size)]
+        return self.batch_group(self._order, index)
 
     def batch_rng(self, index):
         """The random generator of batch ``index`` in the current epoch."""
-        return np.random.default_rng((self.seed, 1, self._epoch, index % len(self)))
+        return self.augmentation_rng(self._epoch, index)
 
     def __getitem__(self, index):
         inputs, targets = self.compute_inputs_targets(self.batch_indices(index), rng=self.batch_rng(index))
@@ -400,7 +409,7 @@ class Generator(keras.utils.PyDataset):
     def on_epoch_end(self):
         """Advances the epoch: a new (seeded) order and new augmentations."""
         self._epoch += 1
-        self._order = self._epoch_order(self._epoch)
+        self._order = self.epoch_order(self._epoch)
 
     # === Template ===
     def compute_inputs_targets(self, group, debug=False, rng=None):
