@@ -23,6 +23,8 @@ setup(
         "numpy>=1.23",
         "h5py>=3.0",
         "scipy>=1.9",
+        # Exact nearest neighbours of ADD-S: about 1.4x scipy's cKDTree per query, on all cores.
+        "pykdtree>=1.3",
         "opencv-python-headless>=4.6",
         "plyfile>=0.9",
         "pyyaml>=6.0",

@@ -416,7 +416,7 @@ class _ClassAccumulator:
         return ClassMatches(
             self.num_annotations, scores, hits,
             add=metrics.add(R_pred, t_pred, R_gt, t_gt, points, scale, scale_gt),
-            add_s=metrics.add_s(R_pred, t_pred, R_gt, t_gt, points, scale, scale_gt, workers=-1),
+            add_s=metrics.add_s(R_pred, t_pred, R_gt, t_gt, points, scale, scale_gt),
             rotation_error=metrics.rotation_error(R_pred, R_gt),
             translation_error=metrics.translation_error(t_pred, t_gt),
             projection_error=metrics.projection_error_2d(

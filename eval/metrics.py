@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+from pykdtree.kdtree import KDTree
 from scipy.spatial import cKDTree
 
 # Largest deviation of R @ R.T from the identity and of det(R) from 1 accepted
@@ -33,9 +34,9 @@ ROTATION_TOLERANCE = 1e-4
 # (bounds the temporary arrays to about CHUNK_POINTS x 3 float64 values).
 CHUNK_POINTS = 2_000_000
 
-# Leaf size of the ADD-S KD-trees (measured faster than scipy's default 16 for
-# queries a few mm off a model surface).
-KDTREE_LEAF_SIZE = 48
+# Leaf size of the ADD-S KD-trees (pykdtree; 32 measured fastest for queries a
+# few mm off a 5,000-point model surface, against 16 and 64).
+KDTREE_LEAF_SIZE = 32
 
 
 # === Input checks ===
@@ -160,11 +161,15 @@ def _linear(R, scale):
 def _apply(points, A, b):
     """(P, 3) points, (M, 3, 3) matrices, (M, 3) offsets -> (M, P, 3) ``A x + b``.
 
-    One matrix product (P, 3) @ (3, 3M) for all M maps.
+    One stacked product (M, 3, 3) @ (3, P), returned as a transposed view
+    (not C-contiguous). Faster here than one BLAS product (P, 3) @ (3, 3M),
+    and it leaves no BLAS threads spinning on the cores that the KD-tree
+    queries of ADD-S use next (measured: those queries ran 40% slower right
+    after such a product on 2 cores).
     """
-    stacked = np.swapaxes(A, 1, 2).transpose(1, 0, 2).reshape(3, -1)
-    mapped = (points @ stacked).reshape(points.shape[0], A.shape[0], 3).transpose(1, 0, 2)
-    return mapped + b[:, None, :]
+    out = A @ points.T
+    out += b[:, :, None]
+    return out.transpose(0, 2, 1)
 
 
 def _transform(points, R, t, scale):
@@ -250,14 +255,15 @@ def add(R_pred, t_pred, R_gt, t_gt, points, scale=None, scale_gt=None):
     return _result(out, batched)
 
 
-def add_s(R_pred, t_pred, R_gt, t_gt, points, scale=None, scale_gt=None, workers=1):
+def add_s(R_pred, t_pred, R_gt, t_gt, points, scale=None, scale_gt=None):
     """ADD-S: mean distance from each ground-truth point to the nearest predicted point.
 
-    Exact nearest neighbours (scipy cKDTree), every point, no subsampling.
-    As bop_toolkit's ``adi``: the mean over ground-truth points. The
-    distances are computed in the predicted object's frame (a rigid motion
-    keeps them), so one tree over the model serves every pose of a batch
-    when ``scale`` is None.
+    Exact nearest neighbours (a KD-tree, pykdtree), every point, no
+    subsampling. As bop_toolkit's ``adi``: the mean over ground-truth
+    points. The distances are computed in the predicted object's frame (a
+    rigid motion keeps them), so one tree over the model serves every pose
+    of a batch when ``scale`` is None. The tree queries run on all cores
+    (OpenMP; the environment variable OMP_NUM_THREADS limits them).
 
     Args:
         R_pred, R_gt: (3, 3) or (M, 3, 3) rotation matrices.
@@ -265,7 +271,6 @@ def add_s(R_pred, t_pred, R_gt, t_gt, points, scale=None, scale_gt=None, workers
         points: (P, 3) model points, dataset units.
         scale: None or (3,) / (M, 3) factors of the predicted points.
         scale_gt: None or (3,) / (M, 3) factors of the ground-truth points.
-        workers: int. Threads of the tree query (-1: all cores).
     Returns:
         float (or (M,) array) in dataset units.
     """
@@ -278,24 +283,31 @@ def add_s(R_pred, t_pred, R_gt, t_gt, points, scale=None, scale_gt=None, workers
     R_p_T = np.swapaxes(R_p, 1, 2)
     to_local = R_p_T @ _linear(R_g, s_g)
     offset = np.einsum("mij,mj->mi", R_p_T, t_g - t_p)
+    # Queries of several poses in a spatially coherent order (their mean does
+    # not depend on it) walk the tree with fewer cache misses; for one pose
+    # the ordering costs more than it saves.
+    queries = pts[_spatial_order(pts)] if count > 1 else pts
     shared_tree = _tree(pts) if s_p is None else None
     for part in _chunks(count, pts.shape[0]):
+        local = _apply(queries, to_local[part], offset[part])
         if shared_tree is not None:
-            # Queries in the tree's leaf order (their mean does not depend on it) run faster.
-            local = _apply(pts[shared_tree.indices], to_local[part], offset[part])
-            distances, _ = shared_tree.query(local.reshape(-1, 3), k=1, workers=workers)
+            distances, _ = shared_tree.query(local.reshape(-1, 3), k=1)
             out[part] = distances.reshape(local.shape[:2]).mean(axis=1)
             continue
-        for index in range(part.start, part.stop):
-            tree = _tree(pts * s_p[index])
-            local = _apply(pts[tree.indices], to_local[index : index + 1], offset[index : index + 1])[0]
-            distances, _ = tree.query(local, k=1, workers=workers)
+        for row, index in enumerate(range(part.start, part.stop)):
+            distances, _ = _tree(pts * s_p[index]).query(local[row], k=1)
             out[index] = distances.mean()
     return _result(out, batched)
 
 
 def _tree(points):
-    return cKDTree(points, leafsize=KDTREE_LEAF_SIZE)
+    """Exact nearest-neighbour KD-tree over (P, 3) float64 points."""
+    return KDTree(np.ascontiguousarray(points, dtype=np.float64), leafsize=KDTREE_LEAF_SIZE)
+
+
+def _spatial_order(points):
+    """(P,) permutation of (P, 3) points that keeps neighbours together (KD-tree leaf order)."""
+    return cKDTree(points, leafsize=KDTREE_LEAF_SIZE).indices
 
 
 def add_s_brute_force(R_pred, t_pred, R_gt, t_gt, points, scale=None, scale_gt=None):
