@@ -251,17 +251,21 @@ def write_savedmodel(graph, serve, signature, path):
     archive.write_out(os.fspath(path), verbose=False)
 
 
-def write_onnx(serve, signature, path, metadata=None, opset=ONNX_OPSET):
+def write_onnx(serve, signature, path, metadata=None, opset=ONNX_OPSET, group_norms=()):
     """Converts ``serve`` (signature tensors -> dict of tensors) to ONNX with tf2onnx.
 
-    This is tf2onnx's ``convert.from_function`` without its transpose optimizer:
-    that pass takes most of the conversion time (minutes on 2 cores) and ONNX
-    Runtime's own layout pass removes the transposes as well. tf2onnx's transpose optimizer takes most of the conversion time (minutes on
-    2 cores) and ONNX Runtime reaches the same latency without it (measured
-    at phi 0: 51 ms either way), so it is skipped.
+    This is tf2onnx's ``convert.from_function`` without its transpose
+    optimizer: that pass takes most of the conversion time (minutes on 2
+    cores) and ONNX Runtime reaches the same latency without it (measured at
+    phi 0: 51 ms either way). The GroupNormalization layers in
+    ``group_norms`` (GroupNormSpec) are then rewritten as InstanceNormalization
+    in NCHW (``efficientpose.onnx_rewrite``), the same normalisation in a form
+    ONNX Runtime runs faster. The file is written atomically.
     """
     import tensorflow as tf
-    from tf2onnx import optimizer, tf_loader, tfonnx, utils
+    from tf2onnx import optimizer, tf_loader, tfonnx
+
+    from efficientpose.onnx_rewrite import group_norms_to_instance_norms
     from tf2onnx.convert import tensor_names_from_structed
 
     function = tf.function(serve, input_signature=signature, autograph=False)
@@ -279,10 +283,46 @@ def write_onnx(serve, signature, path, metadata=None, opset=ONNX_OPSET):
     passes = {name: value for name, value in optimizer._get_optimizers().items() if name != "optimize_transpose"}
     graph = optimizer.optimize_graph(graph, optimizers=passes)
     proto = graph.make_model("efficientpose")
+    group_norms = list(group_norms)
+    if group_norms:
+        proto, replaced = group_norms_to_instance_norms(proto, group_norms)
+        if replaced < len(group_norms):
+            warnings.warn(f"ONNX export: {len(group_norms) - replaced} of {len(group_norms)} GroupNormalization "
+                          "layers kept tf2onnx's slower lowering (their converted nodes had another shape).")
     if metadata is not None:
         entry = proto.metadata_props.add()
         entry.key, entry.value = METADATA_KEY, json.dumps(metadata)
-    utils.save_protobuf(os.fspath(path), proto)
+    _write_atomically(pathlib.Path(path), proto.SerializeToString())
+
+
+def _write_atomically(path, data):
+    """Writes bytes to ``path`` through a temporary file in the same folder (no half-written file)."""
+    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(handle, "wb") as stream:
+            stream.write(data)
+        os.replace(temporary, path)
+    except BaseException:
+        if os.path.exists(temporary):
+            os.remove(temporary)
+        raise
+
+
+def group_norm_specs(graph):
+    """GroupNormSpec of every GroupNormalization layer of a Keras model (heads' sublayers included)."""
+    import keras
+
+    from efficientpose.onnx_rewrite import GroupNormSpec
+
+    found = []
+    for layer in graph.layers:
+        candidates = [layer] + list(getattr(layer, "sublayers_by_name", dict)().values())
+        for candidate in candidates:
+            if isinstance(candidate, keras.layers.GroupNormalization):
+                spec = GroupNormSpec.of_layer(candidate)
+                if spec is not None:
+                    found.append(spec)
+    return found
 
 
 def write_tflite(graph, serve, signature, path):
@@ -293,7 +333,7 @@ def write_tflite(graph, serve, signature, path):
         write_savedmodel(graph, serve, signature, folder)
         converter = tf.lite.TFLiteConverter.from_saved_model(folder, signature_keys=["serve"])
         data = converter.convert()
-    pathlib.Path(path).write_bytes(data)
+    _write_atomically(pathlib.Path(path), data)
 
 
 def export_model(model, fmt, output, nms=None, batch_size=None):
@@ -332,10 +372,10 @@ def export_model(model, fmt, output, nms=None, batch_size=None):
         write_savedmodel(graph, serve, signature, output)
         (output / METADATA_FILE).write_text(json.dumps(metadata, indent=2))
     elif fmt == "onnx":
-        write_onnx(serve, signature, output, metadata)
+        write_onnx(serve, signature, output, metadata, group_norms=group_norm_specs(graph))
     else:
         write_tflite(graph, serve, signature, output)
-        pathlib.Path(f"{output}.json").write_text(json.dumps(metadata, indent=2))
+        _write_atomically(pathlib.Path(f"{output}.json"), json.dumps(metadata, indent=2).encode())
     return output
 
 

@@ -82,9 +82,14 @@ def test_savedmodel_parity_through_the_cli(model, inputs, tmp_path):
 def test_onnx_parity_and_inference_cli(model, inputs, tmp_path):
     import inference
 
+    import onnx
+
     path = export.export_model(model, "onnx", tmp_path / "model.onnx")
     loaded = export.ExportedModel(path)
     assert (loaded.format, loaded.nms) == ("onnx", "graph")
+    # Every GroupNormalization of the heads runs as InstanceNormalization (onnx_rewrite).
+    norms = [n for n in onnx.load(path).graph.node if n.op_type == "InstanceNormalization"]
+    assert len(norms) == len(export.group_norm_specs(model.prediction)) > 0
     reference = model.predict(*inputs)
     assert_parity(loaded.predict(*inputs), reference)
     # batch 1 too (the batch axis is dynamic)
