@@ -7,9 +7,16 @@ network, postprocessing (NMS where it is outside the graph, boxes to original
 pixels, axis-angle to matrices, JSON records) and end to end, batch 1, median,
 min and max, each also as a ratio to ``keras.applications.EfficientNetB0``
 at 512 (Keras, compiled ``tf.function``) measured in the same run: timed
-alternately with each row (paired), because a shared machine's load changes
-within a run and ONNX Runtime suffers more from it than TensorFlow.
+alternately with each row (paired, in blocks of 5 calls after an untimed
+one), because a shared machine's load changes within a run and ONNX Runtime
+suffers more from it than TensorFlow.
 Goal (issue 6): ONNX Runtime end to end at phi 0 at most 0.8x the B0 line.
+
+ONNX Runtime runs twice: ``onnxruntime`` as ``ExportedModel`` loads it by
+default (worker threads sleep between operators, the safe choice on a shared
+machine) and ``onnxruntime-spin`` with ONNX Runtime's own default (workers
+spin between operators: faster on cores of its own, much slower beside a
+busy process).
 
 Exports use ``efficientpose.export``: NMS in the graph for Keras and ONNX,
 in numpy for TFLite and for the detector. Weights are random unless
@@ -29,7 +36,9 @@ import numpy as np
 
 from benchmarks.timing import time_interleaved
 
-RUNTIMES = ("keras", "onnxruntime", "tflite")
+RUNTIMES = ("keras", "onnxruntime", "onnxruntime-spin", "tflite")
+# Consecutive timed calls of one row before the paired baseline's turn (see time_interleaved).
+BLOCK = 5
 VARIANTS = {
     "EfficientPose": dict(),
     "ePose (BN, scale subnet)": dict(scale_subnet=True, norm="batch"),
@@ -82,12 +91,15 @@ def _detector_export(detector, runtime, folder):
     def serve(image):
         return {k: tf.identity(v, name=k) for k, v in detector(image, training=False).items()}
 
-    if runtime == "onnxruntime":
+    if runtime.startswith("onnxruntime"):
         import onnxruntime as ort
 
         path = os.path.join(folder, "detector.onnx")
         export.write_onnx(serve, signature, path)
-        session = ort.InferenceSession(path, providers=["CPUExecutionProvider"])
+        options = ort.SessionOptions()
+        options.add_session_config_entry("session.intra_op.allow_spinning",
+                                         "1" if runtime == "onnxruntime-spin" else "0")
+        session = ort.InferenceSession(path, options, providers=["CPUExecutionProvider"])
         name = session.get_inputs()[0].name
         outputs = [o.name for o in session.get_outputs()]
         return lambda image, camera: dict(zip(outputs, session.run(outputs, {name: image})))
@@ -131,9 +143,10 @@ def pipeline(variant, runtime, folder, weights=None):
         if runtime == "keras":
             network = _keras_network(model.prediction, True)
         else:
-            fmt = "onnx" if runtime == "onnxruntime" else "tflite"
+            fmt = "tflite" if runtime == "tflite" else "onnx"
             path = export.export_model(model, fmt, os.path.join(folder, f"model.{fmt}"))
-            loaded = export.ExportedModel(path, num_threads=os.cpu_count() if fmt == "tflite" else None)
+            loaded = export.ExportedModel(path, num_threads=os.cpu_count() if fmt == "tflite" else None,
+                                          spin=runtime == "onnxruntime-spin")
             network = loaded.predict
 
         def postprocess(outputs, scale):
@@ -150,7 +163,7 @@ def time_paired(fn, baseline, runs, warmup):
     Returns:
         (stats of fn, stats of baseline), each dict median/min/max (seconds)/runs.
     """
-    stats = time_interleaved({"fn": fn, "baseline": baseline}, runs, warmup)
+    stats = time_interleaved({"fn": fn, "baseline": baseline}, runs, warmup, block=BLOCK)
     return stats["fn"], stats["baseline"]
 
 
@@ -220,11 +233,12 @@ def main(argv=None):
     for key, (stats, paired) in ((k, v) for k, v in results.items() if isinstance(k, tuple)):
         print(format_row(" / ".join(key), stats, paired) + f"  (B0 paired {paired['median'] * 1e3:.1f} ms)")
     print(format_row("EfficientNetB0 baseline again, end of run", results["baseline (end of run)"], baseline))
-    goal = results.get(("EfficientPose", "onnxruntime", "end to end"))
-    if goal:
-        ratio = goal[0]["median"] / goal[1]["median"]
-        print(f"Goal: ONNX Runtime end to end, EfficientPose phi 0: {ratio:.2f}x the B0 line "
-              f"({'met' if ratio <= 0.8 else 'NOT met'}, goal <= 0.80x)")
+    for runtime in ("onnxruntime", "onnxruntime-spin"):
+        goal = results.get(("EfficientPose", runtime, "end to end"))
+        if goal:
+            ratio = goal[0]["median"] / goal[1]["median"]
+            print(f"Goal: {runtime} end to end, EfficientPose phi 0: {ratio:.2f}x the B0 line "
+                  f"({'met' if ratio <= 0.8 else 'NOT met'}, goal <= 0.80x)")
     return results
 
 
