@@ -12,11 +12,11 @@ one), because a shared machine's load changes within a run and ONNX Runtime
 suffers more from it than TensorFlow.
 Goal (issue 6): ONNX Runtime end to end at phi 0 at most 0.8x the B0 line.
 
-ONNX Runtime runs twice: ``onnxruntime`` as ``ExportedModel`` loads it by
-default (worker threads sleep between operators, the safe choice on a shared
-machine) and ``onnxruntime-spin`` with ONNX Runtime's own default (workers
-spin between operators: faster on cores of its own, much slower beside a
-busy process).
+ONNX Runtime runs twice: ``onnxruntime-spin`` as ``ExportedModel`` loads it
+by default, which is ONNX Runtime's own default (worker threads spin between
+operators: faster on cores of their own, much slower beside a busy process),
+and ``onnxruntime`` with ``spin=False`` (``inference.py --no-spin``: workers
+sleep between operators, the safe choice on a shared machine).
 
 Exports use ``efficientpose.export``: NMS in the graph for Keras and ONNX,
 in numpy for TFLite and for the detector. Weights are random unless

@@ -420,14 +420,16 @@ class ExportedModel:
             threshold (lower-scored detections are masked with -1).
         providers: ONNX Runtime execution providers (default CPU).
         num_threads: int or None. Threads of ONNX Runtime / TFLite.
-        spin: bool. Let ONNX Runtime's threads spin between operators. Off by
-            default: on a shared 2-core machine spinning threads made a phi-0
-            network 2.3x slower (240 vs 104 ms median with another process busy).
+        spin: bool. Let ONNX Runtime's threads spin between operators, its own
+            default: at phi 0 on 2 cores of their own the network ran in 47 ms
+            spinning against 59 ms sleeping. Turn it off on a machine shared
+            with busy processes: there spinning threads made the same network
+            2.3x slower (240 vs 104 ms median).
     Attributes:
         format, nms, image_size, metadata (dict), config (ModelConfig or None).
     """
 
-    def __init__(self, path, score_threshold=None, providers=None, num_threads=None, spin=False):
+    def __init__(self, path, score_threshold=None, providers=None, num_threads=None, spin=True):
         self.path = pathlib.Path(path)
         if not self.path.exists():
             raise FileNotFoundError(f"Exported model {str(self.path)!r} does not exist.")

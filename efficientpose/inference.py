@@ -297,7 +297,7 @@ def load_predictor(args):
     if is_export(args.weights):
         from efficientpose.export import ExportedModel
 
-        model = ExportedModel(args.weights, score_threshold=args.score_threshold)
+        model = ExportedModel(args.weights, score_threshold=args.score_threshold, spin=not args.no_spin)
         cfg = model.config
         num_classes = cfg.num_classes if cfg is not None else int(args.num_classes or 1)
         return Predictor(model.predict, model.image_size, num_classes,
@@ -523,6 +523,9 @@ def parse_args(argv):
     parser.add_argument("--no-images", action="store_true", help="write only predictions.json")
     parser.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--no-spin", action="store_true",
+                        help="ONNX exports: ONNX Runtime's threads sleep between operators instead of spinning "
+                             "(slower on cores of its own, much faster beside other busy processes)")
     return parser.parse_args(argv)
 
 
