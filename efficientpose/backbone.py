@@ -18,7 +18,7 @@ import string
 
 from keras import initializers, layers
 
-from efficientpose.layers import BatchNormalization
+from efficientpose.layers import BatchNormalization, DepthwiseConv2D
 
 # (width coefficient, depth coefficient) per variant.
 VARIANTS = {
@@ -96,7 +96,7 @@ def mb_conv_block(x, args: BlockArgs, drop_rate, prefix, freeze_bn=False):
         )(x)
         x = _batch_norm(prefix + "expand_bn", freeze_bn)(x)
         x = layers.Activation("swish", name=prefix + "expand_activation")(x)
-    x = layers.DepthwiseConv2D(
+    x = DepthwiseConv2D(
         args.kernel_size, strides=args.strides, padding="same", use_bias=False,
         depthwise_initializer=CONV_INITIALIZER, name=prefix + "dwconv",
     )(x)

@@ -394,3 +394,81 @@ class BatchNormalization(keras.layers.BatchNormalization):
         self.moving_mean.assign(self.moving_mean * self.momentum + mean * (1.0 - self.momentum))
         self.moving_variance.assign(self.moving_variance * self.momentum + variance * (1.0 - self.momentum))
         return outputs
+
+
+@keras.saving.register_keras_serializable(package=_PACKAGE)
+class DepthwiseConv2D(keras.layers.DepthwiseConv2D):
+    """keras.layers.DepthwiseConv2D with a faster kernel gradient for 5x5 and larger kernels.
+
+    Same weights, config, forward pass and input gradient. On the TensorFlow
+    backend, for kernels larger than 3x3 (EfficientNet's 5x5 blocks), the
+    gradient of the kernel is computed by ``depthwise_kernel_gradient``: a
+    forward depthwise convolution of the input with the output gradient as
+    its filter, which is the same sum. oneDNN's kernel-gradient op is slow
+    for 5x5 kernels on CPU (measured 2-7x slower than this, per layer, at
+    B0's shapes) and fast for 3x3 ones, which keep it. Other cases (bias,
+    activation, depth multiplier, dilation, channels first) keep Keras' code.
+    """
+
+    def call(self, inputs):
+        kernel_size = tuple(self.kernel_size)
+        custom = (keras.backend.backend() == "tensorflow" and kernel_size[0] > 3 and not self.use_bias
+                  and self.activation in (None, keras.activations.linear) and self.depth_multiplier == 1
+                  and tuple(self.dilation_rate) == (1, 1) and self.data_format == "channels_last")
+        if not custom:
+            return super().call(inputs)
+        return _depthwise_conv(inputs, self.kernel, tuple(self.strides), self.padding.upper())
+
+
+def _depthwise_conv(inputs, kernel, strides, padding):
+    """ops.depthwise_conv with the kernel gradient of ``depthwise_kernel_gradient`` (TensorFlow)."""
+
+    @tf.custom_gradient
+    def forward(x, k):
+        y = ops.depthwise_conv(x, k, strides=strides, padding=padding.lower())
+
+        def gradient(dy):
+            dx = tf.raw_ops.DepthwiseConv2dNativeBackpropInput(
+                input_sizes=tf.shape(x), filter=k, out_backprop=dy,
+                strides=[1, strides[0], strides[1], 1], padding=padding)
+            return dx, depthwise_kernel_gradient(x, dy, tuple(k.shape[:2]), strides, padding)
+
+        return y, gradient
+
+    # A tensor, not the variable: the gradient then reaches the variable through its read.
+    return forward(inputs, tf.convert_to_tensor(kernel))
+
+
+def depthwise_kernel_gradient(x, dy, kernel_size, strides, padding):
+    """Gradient of a depthwise convolution's (kh, kw, C, 1) kernel, as a forward depthwise convolution.
+
+    ``dK[i, j, c] = sum_{n, h, w} x_pad[n, s h + i, s w + j, c] dy[n, h, w, c]``
+    is the depthwise convolution (VALID, filter dilated by the stride) of the
+    padded input, batch folded into channels, with ``dy`` as the filter.
+
+    Args:
+        x: (N, H, W, C) input of the convolution.
+        dy: (N, Ho, Wo, C) gradient of its output.
+        kernel_size: (kh, kw) ints.
+        strides: (sh, sw) ints.
+        padding: "SAME" (TensorFlow's split: the smaller half at the top/left) or "VALID".
+    Returns:
+        (kh, kw, C, 1) tensor, the dtype of ``x``.
+    """
+    kh, kw = kernel_size
+    sh, sw = strides
+    shape = tf.shape(x)
+    n, h, w, c = shape[0], shape[1], shape[2], shape[3]
+    ho, wo = tf.shape(dy)[1], tf.shape(dy)[2]
+    if padding == "SAME":
+        pad_h = tf.maximum((ho - 1) * sh + kh - h, 0)
+        pad_w = tf.maximum((wo - 1) * sw + kw - w, 0)
+        x = tf.pad(x, [[0, 0], [pad_h // 2, pad_h - pad_h // 2], [pad_w // 2, pad_w - pad_w // 2], [0, 0]])
+    elif padding != "VALID":
+        raise ValueError(f"padding must be 'SAME' or 'VALID', got {padding!r}.")
+    # (N, H', W', C) -> (1, H', W', N C) and (N, Ho, Wo, C) -> (Ho, Wo, N C, 1): the batch becomes channels.
+    folded = tf.reshape(tf.transpose(x, [1, 2, 0, 3]), [1, tf.shape(x)[1], tf.shape(x)[2], n * c])
+    filters = tf.reshape(tf.transpose(dy, [1, 2, 0, 3]), [ho, wo, n * c, 1])
+    sums = tf.nn.depthwise_conv2d(folded, filters, strides=[1, 1, 1, 1], padding="VALID", dilations=[sh, sw])
+    sums = tf.reshape(sums[0, :kh, :kw, :], [kh, kw, n, c])
+    return tf.reduce_sum(sums, axis=2)[..., None]

@@ -21,6 +21,7 @@ import pathlib
 import tempfile
 from collections import OrderedDict
 
+import keras
 import numpy as np
 
 from efficientpose.heads import Head
@@ -243,7 +244,7 @@ def _finish(report, verbose):
 
 def _weight_name(group, layer, variable, head=None):
     var = variable.name.split("/")[-1]
-    if type(layer).__name__ == "DepthwiseConv2D" and var == "kernel":
+    if isinstance(layer, keras.layers.DepthwiseConv2D) and var == "kernel":
         var = "depthwise_kernel"
     if type(layer).__name__ == "WeightedAdd":
         return f"{group}/{group}:0"
@@ -264,7 +265,6 @@ def save_weights(model, path):
     a half-written file in place of a good one.
     """
     import h5py
-    import keras
 
     keras_model = _keras_model(model)
     path = pathlib.Path(path)
