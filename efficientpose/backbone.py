@@ -18,7 +18,7 @@ import string
 
 from keras import initializers, layers
 
-from efficientpose.layers import BatchNormalization, DepthwiseConv2D
+from efficientpose.layers import BatchNormalization, DepthwiseConv2D, swish
 
 # (width coefficient, depth coefficient) per variant.
 VARIANTS = {
@@ -95,19 +95,19 @@ def mb_conv_block(x, args: BlockArgs, drop_rate, prefix, freeze_bn=False):
             name=prefix + "expand_conv",
         )(x)
         x = _batch_norm(prefix + "expand_bn", freeze_bn)(x)
-        x = layers.Activation("swish", name=prefix + "expand_activation")(x)
+        x = layers.Activation(swish, name=prefix + "expand_activation")(x)
     x = DepthwiseConv2D(
         args.kernel_size, strides=args.strides, padding="same", use_bias=False,
         depthwise_initializer=CONV_INITIALIZER, name=prefix + "dwconv",
     )(x)
     x = _batch_norm(prefix + "bn", freeze_bn)(x)
-    x = layers.Activation("swish", name=prefix + "activation")(x)
+    x = layers.Activation(swish, name=prefix + "activation")(x)
 
     reduced = max(1, int(args.input_filters * args.se_ratio))
     se = layers.GlobalAveragePooling2D(name=prefix + "se_squeeze")(x)
     se = layers.Reshape((1, 1, filters), name=prefix + "se_reshape")(se)
     se = layers.Conv2D(
-        reduced, 1, activation="swish", padding="same", kernel_initializer=CONV_INITIALIZER,
+        reduced, 1, activation=swish, padding="same", kernel_initializer=CONV_INITIALIZER,
         name=prefix + "se_reduce",
     )(se)
     se = layers.Conv2D(
@@ -147,7 +147,7 @@ def efficientnet_features(image, variant="B0", drop_connect_rate=0.2, freeze_bn=
         kernel_initializer=CONV_INITIALIZER, name="stem_conv",
     )(image)
     x = _batch_norm("stem_bn", freeze_bn)(x)
-    x = layers.Activation("swish", name="stem_activation")(x)
+    x = layers.Activation(swish, name="stem_activation")(x)
 
     # The original divides by the unscaled block count, so deeper variants
     # reach drop rates above ``drop_connect_rate``; kept for faithfulness.

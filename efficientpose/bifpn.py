@@ -18,7 +18,7 @@ from __future__ import annotations
 from keras import layers
 
 from efficientpose.config import BN_EPSILON, BN_MOMENTUM
-from efficientpose.layers import BatchNormalization, WeightedAdd
+from efficientpose.layers import BatchNormalization, WeightedAdd, swish
 from efficientpose.naming import keras_name
 
 # One fusion node: its level, the references it fuses at that level and the
@@ -96,7 +96,7 @@ def bifpn_cell(inputs, width, cell, freeze_bn=False):
         same = [resolve(ref, node) for ref in node["same"]]
         base = f"{prefix}/fnode{node['node']}"
         x = WeightedAdd(name=keras_name(f"{base}/add"))(same + [other])
-        x = layers.Activation("swish")(x)
+        x = layers.Activation(swish)(x)
         op = f"{base}/op_after_combine{node['op']}"
         x = layers.SeparableConv2D(width, 3, padding="same", use_bias=True, name=keras_name(f"{op}/conv"))(x)
         nodes[node["node"]] = _bn(f"{op}/bn", freeze_bn)(x)

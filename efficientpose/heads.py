@@ -27,7 +27,7 @@ import keras
 from keras import initializers, layers, ops
 
 from efficientpose.config import BN_EPSILON, BN_MOMENTUM, GN_EPSILON
-from efficientpose.layers import BatchNormalization
+from efficientpose.layers import BatchNormalization, swish
 
 LEVELS = (3, 4, 5, 6, 7)
 
@@ -155,7 +155,7 @@ class Head(keras.layers.Layer):
             layer.build(hidden)
 
     def _activate(self, x):
-        return ops.relu(x) if self.activation == "relu" else ops.silu(x)
+        return ops.relu(x) if self.activation == "relu" else swish(x)
 
     def _level(self, feature, level):
         x = feature

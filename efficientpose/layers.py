@@ -472,3 +472,35 @@ def depthwise_kernel_gradient(x, dy, kernel_size, strides, padding):
     sums = tf.nn.depthwise_conv2d(folded, filters, strides=[1, 1, 1, 1], padding="VALID", dilations=[sh, sw])
     sums = tf.reshape(sums[0, :kh, :kw, :], [kh, kw, n, c])
     return tf.reduce_sum(sums, axis=2)[..., None]
+
+
+@keras.saving.register_keras_serializable(package=_PACKAGE)
+def swish(x):
+    """Swish (SiLU), ``x * sigmoid(x)``, whose gradient reuses the forward sigmoid.
+
+    The same values as ``keras.activations.swish``. TensorFlow's own swish
+    recomputes the sigmoid in the backward pass to save memory; at phi 0 the
+    recomputed sigmoids and the longer gradient chain took about a sixth of
+    a CPU training step. Here the gradient is
+    ``dy * (s + y * (1 - s))`` with ``s = sigmoid(x)`` and ``y = x s`` kept
+    from the forward pass. Other backends use Keras' swish.
+
+    Args:
+        x: tensor of any shape.
+    Returns:
+        tensor of the shape and dtype of ``x``.
+    """
+    if keras.backend.backend() != "tensorflow":
+        return keras.activations.swish(x)
+    return _swish_keeping_sigmoid(x)
+
+
+@tf.custom_gradient
+def _swish_keeping_sigmoid(x):
+    s = tf.sigmoid(x)
+    y = x * s
+
+    def gradient(dy):
+        return dy * (s + y * (1.0 - s))
+
+    return y, gradient

@@ -1,11 +1,11 @@
-"""efficientpose.layers.DepthwiseConv2D: Keras' outputs and gradients, its own kernel gradient for 5x5 kernels."""
+"""Layers with their own gradients: the same outputs and gradients as Keras' (DepthwiseConv2D, swish)."""
 
 import keras
 import numpy as np
 import pytest
 import tensorflow as tf
 
-from efficientpose.layers import DepthwiseConv2D, depthwise_kernel_gradient
+from efficientpose.layers import DepthwiseConv2D, depthwise_kernel_gradient, swish
 
 
 @pytest.mark.parametrize("kernel,stride,padding,size", [
@@ -51,3 +51,21 @@ def test_layer_matches_keras_forward_and_gradients(kernel, stride):
     clone = keras.saving.deserialize_keras_object(keras.saving.serialize_keras_object(ours))
     assert type(clone) is DepthwiseConv2D and clone.get_config()["kernel_size"] == (kernel, kernel)
     assert [v.name for v in ours.weights] == [v.name for v in theirs.weights]
+
+
+def test_swish_matches_tensorflows_values_and_gradient():
+    x = tf.constant(np.linspace(-30.0, 30.0, 2001), tf.float32)
+    with tf.GradientTape(persistent=True) as tape:
+        tape.watch(x)
+        ours, theirs = swish(x), tf.nn.silu(x)
+        loss_ours, loss_theirs = tf.reduce_sum(ours * x), tf.reduce_sum(theirs * x)
+    np.testing.assert_allclose(ours.numpy(), theirs.numpy(), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(tape.gradient(loss_ours, x).numpy(), tape.gradient(loss_theirs, x).numpy(),
+                               rtol=1e-5, atol=1e-5)
+
+
+def test_swish_serializes_in_an_activation_layer():
+    layer = keras.layers.Activation(swish, name="act")
+    clone = keras.layers.deserialize(keras.layers.serialize(layer))
+    x = np.linspace(-3.0, 3.0, 7).astype(np.float32)
+    np.testing.assert_allclose(np.asarray(clone(x)), np.asarray(keras.activations.swish(x)), rtol=1e-6)
