@@ -41,6 +41,8 @@ import warnings
 
 import numpy as np
 
+from efficientpose.files import write_atomically
+
 FORMATS = ("savedmodel", "onnx", "tflite")
 NMS_MODES = ("graph", "numpy")
 DEFAULT_NMS = {"savedmodel": "graph", "onnx": "graph", "tflite": "numpy"}
@@ -292,20 +294,7 @@ def write_onnx(serve, signature, path, metadata=None, opset=ONNX_OPSET, group_no
     if metadata is not None:
         entry = proto.metadata_props.add()
         entry.key, entry.value = METADATA_KEY, json.dumps(metadata)
-    _write_atomically(pathlib.Path(path), proto.SerializeToString())
-
-
-def _write_atomically(path, data):
-    """Writes bytes to ``path`` through a temporary file in the same folder (no half-written file)."""
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(handle, "wb") as stream:
-            stream.write(data)
-        os.replace(temporary, path)
-    except BaseException:
-        if os.path.exists(temporary):
-            os.remove(temporary)
-        raise
+    write_atomically(pathlib.Path(path), proto.SerializeToString())
 
 
 def group_norm_specs(graph):
@@ -333,7 +322,7 @@ def write_tflite(graph, serve, signature, path):
         write_savedmodel(graph, serve, signature, folder)
         converter = tf.lite.TFLiteConverter.from_saved_model(folder, signature_keys=["serve"])
         data = converter.convert()
-    _write_atomically(pathlib.Path(path), data)
+    write_atomically(pathlib.Path(path), data)
 
 
 def export_model(model, fmt, output, nms=None, batch_size=None):
@@ -375,7 +364,7 @@ def export_model(model, fmt, output, nms=None, batch_size=None):
         write_onnx(serve, signature, output, metadata, group_norms=group_norm_specs(graph))
     else:
         write_tflite(graph, serve, signature, output)
-        _write_atomically(pathlib.Path(f"{output}.json"), json.dumps(metadata, indent=2).encode())
+        write_atomically(pathlib.Path(f"{output}.json"), json.dumps(metadata, indent=2).encode())
     return output
 
 

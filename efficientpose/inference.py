@@ -35,6 +35,7 @@ import warnings
 
 import numpy as np
 
+from efficientpose.files import write_atomically
 from efficientpose.runs import CONFIG_FILE, BadInput
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
@@ -492,9 +493,7 @@ def run(predictor, frames, total, camera, output_dir, class_names, cubes, score_
     report = {"model": predictor.description, "score_threshold": score_threshold, "summary": summary,
               "images": images}
     path = output_dir / PREDICTIONS_FILE
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(report, indent=1, allow_nan=False))
-    os.replace(tmp, path)
+    write_atomically(path, json.dumps(report, indent=1, allow_nan=False))
     summary["predictions"] = str(path)
     return summary
 

@@ -53,6 +53,7 @@ import time
 import keras
 import numpy as np
 
+from efficientpose.files import write_atomically
 from efficientpose.runs import (  # noqa: F401  (re-exported: the run-folder format lives in runs)
     CHECKPOINT_DIR,
     CONFIG_FILE,
@@ -326,20 +327,6 @@ def run_name(args) -> str:
 
 
 # === Run folder ===
-
-
-def _write_atomic(path, text):
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
 
 
 # === Data ===
@@ -696,7 +683,7 @@ class ResumeCheckpoint(keras.callbacks.Callback):
                      if isinstance(v, (int, float, np.floating)) and np.isfinite(float(v))},
             "time": time.strftime("%Y-%m-%d %H:%M:%S"),
         }
-        _write_atomic(self.folder / STATE_FILE, json.dumps(state, indent=2))
+        write_atomically(self.folder / STATE_FILE, json.dumps(state, indent=2))
         if previous and previous.get("weights") != name:
             old = self.folder / previous["weights"]
             if old.exists():
@@ -899,7 +886,7 @@ def train(argv=None, extra_callbacks=()) -> TrainResult:
     }
     write_files = is_chief()
     if write_files:
-        _write_atomic(run_dir / CONFIG_FILE, json.dumps(config, indent=2, default=str))
+        write_atomically(run_dir / CONFIG_FILE, json.dumps(config, indent=2, default=str))
 
     callbacks = create_callbacks(model, validation_generator, args, run_dir, config, state, write_files)
     callbacks += list(extra_callbacks)

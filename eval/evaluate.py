@@ -34,6 +34,7 @@ from typing import Mapping
 import cv2
 import numpy as np
 
+from efficientpose.files import write_atomically
 from eval import metrics
 from eval.aggregate import ClassMatches, Thresholds, aggregate
 from eval.matching import match_detections
@@ -583,13 +584,7 @@ def write_report(result: dict, path) -> None:
     The text is written to a temporary file beside ``path`` and renamed, so an
     interrupted run never leaves a half-written report in place of a good one.
     """
-    folder = os.path.dirname(os.path.abspath(str(path)))
-    os.makedirs(folder, exist_ok=True)
-    text = json.dumps(_jsonable(result), indent=2, allow_nan=False)
-    temporary = f"{path}.tmp-{os.getpid()}"
-    with open(temporary, "w", encoding="utf-8") as handle:
-        handle.write(text)
-    os.replace(temporary, path)
+    write_atomically(path, json.dumps(_jsonable(result), indent=2, allow_nan=False))
 
 
 def _cube_edges(cube):
