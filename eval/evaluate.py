@@ -34,7 +34,6 @@ from typing import Mapping
 import cv2
 import numpy as np
 
-from efficientpose.files import write_atomically
 from eval import metrics
 from eval.aggregate import ClassMatches, Thresholds, aggregate
 from eval.matching import match_detections
@@ -584,6 +583,8 @@ def write_report(result: dict, path) -> None:
     The text is written to a temporary file beside ``path`` and renamed, so an
     interrupted run never leaves a half-written report in place of a good one.
     """
+    from efficientpose.files import write_atomically  # here: importing efficientpose loads TensorFlow
+
     write_atomically(path, json.dumps(_jsonable(result), indent=2, allow_nan=False))
 
 
