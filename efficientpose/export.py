@@ -266,9 +266,9 @@ def write_onnx(serve, signature, path, metadata=None, opset=ONNX_OPSET, group_no
     """
     import tensorflow as tf
     from tf2onnx import optimizer, tf_loader, tfonnx
+    from tf2onnx.convert import tensor_names_from_structed
 
     from efficientpose.onnx_rewrite import group_norms_to_instance_norms
-    from tf2onnx.convert import tensor_names_from_structed
 
     function = tf.function(serve, input_signature=signature, autograph=False)
     concrete = function.get_concrete_function()
@@ -294,7 +294,7 @@ def write_onnx(serve, signature, path, metadata=None, opset=ONNX_OPSET, group_no
     if metadata is not None:
         entry = proto.metadata_props.add()
         entry.key, entry.value = METADATA_KEY, json.dumps(metadata)
-    write_atomically(pathlib.Path(path), proto.SerializeToString())
+    write_atomically(path, proto.SerializeToString())
 
 
 def group_norm_specs(graph):
@@ -322,7 +322,7 @@ def write_tflite(graph, serve, signature, path):
         write_savedmodel(graph, serve, signature, folder)
         converter = tf.lite.TFLiteConverter.from_saved_model(folder, signature_keys=["serve"])
         data = converter.convert()
-    write_atomically(pathlib.Path(path), data)
+    write_atomically(path, data)
 
 
 def export_model(model, fmt, output, nms=None, batch_size=None):
@@ -364,7 +364,7 @@ def export_model(model, fmt, output, nms=None, batch_size=None):
         write_onnx(serve, signature, output, metadata, group_norms=group_norm_specs(graph))
     else:
         write_tflite(graph, serve, signature, output)
-        write_atomically(pathlib.Path(f"{output}.json"), json.dumps(metadata, indent=2).encode())
+        write_atomically(f"{output}.json", json.dumps(metadata, indent=2))
     return output
 
 

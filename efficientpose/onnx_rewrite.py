@@ -14,7 +14,8 @@ replaces each such chain with the same normalisation in NCHW::
 own mean and (biased) variance, which is GroupNormalization's definition; the
 transposes cancel against the ones tf2onnx puts around the neighbouring
 convolutions when ONNX Runtime optimises the graph. Measured at phi 0 on 2
-cores: the network 19% faster (see ``benchmarks/bench_runtime.py``).
+cores: the network 74 -> 63 ms (``benchmarks/bench_runtime.py`` has the
+end-to-end figures).
 
 The functions take and return ``onnx.ModelProto`` and change nothing else.
 """
@@ -87,14 +88,13 @@ def group_norms_to_instance_norms(model, specs):
             entry, exit_node = found
             prefix = f"{exit_node.name}__nchw"
             x, y = entry.input[0], exit_node.output[0]
-            channels = None if spec.gamma is None else spec.gamma.shape[0]
             constants = {
                 f"{prefix}/grouped_shape": np.array([0, spec.groups, -1], np.int64),
                 f"{prefix}/ones": np.ones(spec.groups, np.float32),
                 f"{prefix}/zeros": np.zeros(spec.groups, np.float32),
             }
             if spec.gamma is not None:
-                constants[f"{prefix}/gamma"] = spec.gamma.reshape(channels, 1, 1)
+                constants[f"{prefix}/gamma"] = spec.gamma.reshape(-1, 1, 1)
             if spec.beta is not None:
                 constants[f"{prefix}/beta"] = spec.beta.reshape(-1, 1, 1)
             for name, value in constants.items():
