@@ -92,14 +92,9 @@ def _detector_export(detector, runtime, folder):
         return {k: tf.identity(v, name=k) for k, v in detector(image, training=False).items()}
 
     if runtime.startswith("onnxruntime"):
-        import onnxruntime as ort
-
         path = os.path.join(folder, "detector.onnx")
         export.write_onnx(serve, signature, path)
-        options = ort.SessionOptions()
-        options.add_session_config_entry("session.intra_op.allow_spinning",
-                                         "1" if runtime == "onnxruntime-spin" else "0")
-        session = ort.InferenceSession(path, options, providers=["CPUExecutionProvider"])
+        session = export.onnx_session(path, spin=runtime == "onnxruntime-spin")
         name = session.get_inputs()[0].name
         outputs = [o.name for o in session.get_outputs()]
         return lambda image, camera: dict(zip(outputs, session.run(outputs, {name: image})))

@@ -386,6 +386,26 @@ def detect_format(path):
     )
 
 
+def onnx_session(path, providers=None, num_threads=None, spin=True):
+    """An ONNX Runtime InferenceSession (CPU unless ``providers`` says otherwise).
+
+    Args:
+        path: .onnx file.
+        providers: execution providers; None: ["CPUExecutionProvider"].
+        num_threads: int or None (ONNX Runtime's default: the physical cores).
+        spin: bool. Worker threads spin between operators (ONNX Runtime's
+            default; see ``ExportedModel``) or sleep.
+    """
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    if num_threads:
+        options.intra_op_num_threads = int(num_threads)
+    for key in ("session.intra_op.allow_spinning", "session.inter_op.allow_spinning"):
+        options.add_session_config_entry(key, "1" if spin else "0")
+    return ort.InferenceSession(os.fspath(path), options, providers=providers or ["CPUExecutionProvider"])
+
+
 def tflite_interpreter(path, num_threads=None):
     """A TFLite interpreter: ai_edge_litert's when installed, else tf.lite's (deprecated there)."""
     try:
@@ -476,15 +496,7 @@ class ExportedModel:
         return run
 
     def _load_onnx(self, providers, num_threads):
-        import onnxruntime as ort
-
-        options = ort.SessionOptions()
-        if num_threads:
-            options.intra_op_num_threads = int(num_threads)
-        for key in ("session.intra_op.allow_spinning", "session.inter_op.allow_spinning"):
-            options.add_session_config_entry(key, "1" if self._spin else "0")
-        session = ort.InferenceSession(os.fspath(self.path), options,
-                                       providers=providers or ["CPUExecutionProvider"])
+        session = onnx_session(self.path, providers, num_threads, self._spin)
         inputs = {i.name.split(":")[0]: i.name for i in session.get_inputs()}
         names = [o.name for o in session.get_outputs()]
         shape = session.get_inputs()[[i.name for i in session.get_inputs()].index(inputs["image"])].shape

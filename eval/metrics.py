@@ -34,8 +34,9 @@ ROTATION_TOLERANCE = 1e-4
 # (bounds the temporary arrays to about CHUNK_POINTS x 3 float64 values).
 CHUNK_POINTS = 2_000_000
 
-# Leaf size of the ADD-S KD-trees (pykdtree; 32 measured fastest for queries a
-# few mm off a 5,000-point model surface, against 16 and 64).
+# Leaf size of the ADD-S KD-trees (pykdtree). For queries a few mm off a
+# 5,000-point model surface, leaf sizes 16 to 64 measured within the machine's
+# noise of each other; 8 and 96 were slower.
 KDTREE_LEAF_SIZE = 32
 
 
