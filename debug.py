@@ -79,7 +79,7 @@ def draw_box(image, box, color, thickness=1):
 
 def draw(generator, image_rgb, annotations, camera_matrix, args):
     """The BGR drawing of one image and its annotations (original pixels)."""
-    from efficientpose.anchors import anchors_for_shape, assign_anchors
+    from epose.core.anchors import anchors_for_shape, assign_anchors
     from generators.augmentation import project_points
 
     canvas = cv2.cvtColor(image_rgb, cv2.COLOR_RGB2BGR)

@@ -8,7 +8,7 @@ import sys
 
 
 def main(argv=None):
-    from efficientpose.inference import main as run_main
+    from epose.apps.inference import main as run_main
 
     return run_main(argv)
 

@@ -13,7 +13,7 @@ setup(
     long_description_content_type="text/markdown",
     license="Apache-2.0",
     python_requires=">=3.10",
-    packages=find_packages(include=["efficientpose", "efficientpose.*", "generators", "generators.*", "eval", "eval.*"]),
+    packages=find_packages(include=["epose", "epose.*", "efficientpose", "efficientpose.*", "generators", "generators.*", "eval", "eval.*"]),
     py_modules=["train", "inference", "evaluate", "benchmark", "debug"],
     install_requires=[
         # tensorflow-cpu is enough; a GPU install of tensorflow satisfies the same API.
@@ -34,7 +34,7 @@ setup(
         "pybullet>=3.2",
     ],
     extras_require={
-        "test": ["pytest>=7"],
+        "test": ["pytest>=7", "import-linter>=2.1"],
         # python -m efficientpose.export --format onnx, and ONNX Runtime in ExportedModel.
         "export": ["onnx>=1.16", "onnxruntime>=1.17", "tf2onnx>=1.16"],
     },

@@ -5,7 +5,7 @@
     python train.py --phi 0 --scale-subnet --loss-points cube --one-class occlusion /data/Linemod_preprocessed
     python train.py --resume checkpoints/<date>/object_8 # continue an interrupted run
 
-Options: ``python train.py -h``; the logic is ``efficientpose.training``.
+Options: ``python train.py -h``; the logic is ``epose.apps.training``.
 """
 
 import sys
@@ -13,7 +13,7 @@ import sys
 
 def main(argv=None) -> int:
     """Parses ``argv`` (default sys.argv[1:]) and trains; returns the exit code (0, 2 bad input, 3 NaN)."""
-    from efficientpose.training import main as train_main
+    from epose.apps.training import main as train_main
 
     return train_main(argv)
 

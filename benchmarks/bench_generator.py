@@ -26,6 +26,8 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import numpy as np  # noqa: E402
 
+from generators.keras_dataset import StepDataset  # noqa: E402
+
 
 def parse_args(argv):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -107,10 +109,11 @@ def main(argv=None):
         _linemod_fixture.make_linemod(args.dataset, object_ids=(args.object_id,), num_images=80)
     results = {}
     results["main process"] = time_direct(make_generator(args), args.batches)
-    results["queue, 1 worker thread"] = time_queue(make_generator(args), args.batches)
-    results[f"queue, {args.workers} threads"] = time_queue(make_generator(args, workers=args.workers), args.batches)
+    results["queue, 1 worker thread"] = time_queue(StepDataset(make_generator(args)), args.batches)
+    results[f"queue, {args.workers} threads"] = time_queue(
+        StepDataset(make_generator(args), workers=args.workers), args.batches)
     results[f"queue, {args.workers} processes"] = time_queue(
-        make_generator(args, workers=args.workers, use_multiprocessing=True), args.batches)
+        StepDataset(make_generator(args), workers=args.workers, use_multiprocessing=True), args.batches)
     print(f"Generator batches/s at phi 0 (512 px), batch {args.batch_size}, 6DoF + colour augmentation:")
     for name, rate in results.items():
         print(f"  {name:28s} {rate:7.2f} batches/s  ({1000 / rate:6.1f} ms/batch)")

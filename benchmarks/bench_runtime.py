@@ -18,7 +18,7 @@ operators: faster on cores of their own, much slower beside a busy process),
 and ``onnxruntime`` with ``spin=False`` (``inference.py --no-spin``: workers
 sleep between operators, the safe choice on a shared machine).
 
-Exports use ``efficientpose.export``: NMS in the graph for Keras and ONNX,
+Exports use ``epose.apps.export``: NMS in the graph for Keras and ONNX,
 in numpy for TFLite and for the detector. Weights are random unless
 ``--weights`` gives a trained phi-0 file (then random scores leave no
 detection above 0.5 and postprocessing measures its fixed cost only).
@@ -83,7 +83,7 @@ def _detector_export(detector, runtime, folder):
     """(image, camera) -> dict runner of the detector in ONNX Runtime or TFLite."""
     import tensorflow as tf
 
-    from efficientpose import export
+    from epose.apps import export
 
     size = int(detector.inputs[0].shape[1])
     signature = [tf.TensorSpec((1, size, size, 3), tf.float32, name="image")]
@@ -107,8 +107,8 @@ def _detector_export(detector, runtime, folder):
 def pipeline(variant, runtime, folder, weights=None):
     """dict of callables: preprocess(rgb) -> (image, camera, scale), network, postprocess."""
     import efficientpose as ep
-    from efficientpose import export
-    from efficientpose.inference import detection_records
+    from epose.apps import export
+    from epose.apps.inference import detection_records
     from eval.evaluate import interpret_outputs, select_detections
 
     kind = VARIANTS[variant]

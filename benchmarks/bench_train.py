@@ -44,7 +44,8 @@ def measure(batch_size, data_dir, runs=8, warmup=2, image_size=None):
     import tensorflow as tf
 
     from benchmarks.timing import time_calls
-    from efficientpose import training
+    from epose.apps import training
+    from generators.keras_dataset import StepDataset
 
     argv = ["--phi", "0", "--batch-size", str(batch_size), "--seed", "0", "--no-6dof-augmentation",
             "--no-color-augmentation", "--workers", "0", "linemod", data_dir, "--object-id", "1"]
@@ -54,7 +55,7 @@ def measure(batch_size, data_dir, runs=8, warmup=2, image_size=None):
     generator = training.create_generators(args)["train"]
     model = training.create_model(args, generator)
     training.compile_model(model, generator, args)
-    batches = [training.StepDataset(generator, steps=len(generator))[i] for i in range(min(len(generator), 3))]
+    batches = [StepDataset(generator)[i] for i in range(min(len(generator), 3))]
     size = generator.image_size
 
     counter = {"i": 0}

@@ -11,9 +11,9 @@ import os as _os
 
 _os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
-from efficientpose.config import PHI_TABLE, ModelConfig  # noqa: E402
+from epose.core.config import PHI_TABLE, ModelConfig  # noqa: E402
 from efficientpose.model import PREDICTION_OUTPUTS, EfficientPose, build_efficientpose, build_from_config  # noqa: E402
-from efficientpose.preprocessing import camera_parameters, preprocess_image  # noqa: E402
+from epose.core.preprocessing import camera_parameters, preprocess_image  # noqa: E402
 
 __all__ = [
     "PHI_TABLE",

@@ -6,7 +6,7 @@ neighbour (nearest upsampling top-down, 3x3/2 max pooling bottom-up) by a
 ``WeightedAdd``, then applies swish, a separable 3x3 convolution and
 BatchNormalization. Names follow the original EfficientPose
 (``fpn_cells/cell_{c}/fnode{n}/op_after_combine{op}/conv``), with ``/``
-written as ``.`` (see ``efficientpose.naming``).
+written as ``.`` (see ``epose.core.naming``).
 
 Faithful to the original: a cell outputs the bottom-up P3 and P7 but the
 *top-down* P4, P5 and P6 nodes (the original's TODO notes this may be a
@@ -17,9 +17,9 @@ from __future__ import annotations
 
 from keras import layers
 
-from efficientpose.config import BN_EPSILON, BN_MOMENTUM
+from epose.core.config import BN_EPSILON, BN_MOMENTUM
 from efficientpose.layers import BatchNormalization, WeightedAdd, swish
-from efficientpose.naming import keras_name
+from epose.core.naming import keras_name
 
 # One fusion node: its level, the references it fuses at that level and the
 # reference it resamples. A reference is ("in", level) for the cell input

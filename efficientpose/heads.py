@@ -26,7 +26,7 @@ import math
 import keras
 from keras import initializers, layers, ops
 
-from efficientpose.config import BN_EPSILON, BN_MOMENTUM, GN_EPSILON
+from epose.core.config import BN_EPSILON, BN_MOMENTUM, GN_EPSILON
 from efficientpose.layers import BatchNormalization, swish
 
 LEVELS = (3, 4, 5, 6, 7)

@@ -13,7 +13,7 @@ import keras
 import tensorflow as tf
 from keras import ops
 
-from efficientpose.anchors import AnchorParameters, anchors_for_shape
+from epose.core.anchors import AnchorParameters, anchors_for_shape
 
 _PACKAGE = "efficientpose"
 

@@ -8,10 +8,10 @@ import keras
 import numpy as np
 from keras import layers
 
-from efficientpose.anchors import DEFAULT_ANCHOR_PARAMETERS, num_anchors_for_size
+from epose.core.anchors import DEFAULT_ANCHOR_PARAMETERS, num_anchors_for_size
 from efficientpose.backbone import efficientnet_features
 from efficientpose.bifpn import build_bifpn
-from efficientpose.config import ModelConfig
+from epose.core.config import ModelConfig
 from efficientpose.heads import Head
 from efficientpose.layers import (
     CalculateTxTy,

@@ -4,7 +4,7 @@ Reads the legacy Keras HDF5 weights format written by the original
 EfficientPose, ePose, xuannianz/EfficientDet and qubvel/efficientnet (and by
 ``save_weights`` below) with h5py: a file attribute ``layer_names`` and one
 group per top-level layer whose attribute ``weight_names`` orders its arrays.
-Top-level names are mapped with ``efficientpose.naming`` (``/`` <-> ``.``).
+Top-level names are mapped with ``epose.core.naming`` (``/`` <-> ``.``).
 A nested head (``rotation_net``, ...) is one group; its arrays are matched
 to the head's sublayers by sublayer name (the path component before the
 variable name, e.g. ``rotation-0-bn-3`` in
@@ -25,7 +25,7 @@ import keras
 import numpy as np
 
 from efficientpose.heads import Head
-from efficientpose.naming import keras_name, original_name
+from epose.core.naming import keras_name, original_name
 
 # Variable names that differ between tf.keras 2 and Keras 3.
 _ALIASES = {"depthwise_kernel": "kernel"}

@@ -187,7 +187,7 @@ class GeneratorView:
       ``class_labels_to_object_ids``, or names), else the annotations' flag
       ``rotations[:, -2]`` (the original's layout with 5 columns), else False.
     - preprocessing: ``preprocess_image`` / ``get_camera_parameter_input``,
-      else ``efficientpose.preprocessing`` at the model's input size.
+      else ``epose.core.preprocessing`` at the model's input size.
     - translation_scale_norm: ``get_translation_scale_norm()``, the attribute,
       else 1000 (mm).
     """
@@ -315,7 +315,7 @@ class GeneratorView:
         method = self._method("preprocess_image")
         if method is not None:
             return method(image.copy())
-        from efficientpose.preprocessing import preprocess_image
+        from epose.core.preprocessing import preprocess_image
 
         if self.input_size is None:
             raise ValueError(
@@ -330,7 +330,7 @@ class GeneratorView:
         method = self._method("get_camera_parameter_input")
         if method is not None:
             return np.asarray(method(camera_matrix, scale, self.translation_scale_norm), dtype=np.float32)
-        from efficientpose.preprocessing import camera_parameters
+        from epose.core.preprocessing import camera_parameters
 
         return camera_parameters(camera_matrix, scale, self.translation_scale_norm)
 
@@ -583,7 +583,7 @@ def write_report(result: dict, path) -> None:
     The text is written to a temporary file beside ``path`` and renamed, so an
     interrupted run never leaves a half-written report in place of a good one.
     """
-    from efficientpose.files import write_atomically  # here: importing efficientpose loads TensorFlow
+    from epose.core.files import write_atomically  # here: importing efficientpose loads TensorFlow
 
     write_atomically(path, json.dumps(_jsonable(result), indent=2, allow_nan=False))
 

@@ -45,25 +45,20 @@ import math
 
 import numpy as np
 
+from epose.core.datasets import (
+    DIFFICULTIES,
+    DIFFICULTY_LIMITS,
+    EVALUATED_CLASSES,
+    NEIGHBOUR_CLASSES,
+    difficulty_levels,
+)
+from eval.evaluate import interpret_outputs
+from generators.kitti import poses_to_objects, split_projection
+
 # === Tables ===
-
-DIFFICULTIES = ("easy", "moderate", "hard")
-
-# Difficulty -> limits on a ground-truth box (pixels, KITTI occlusion level
-# 0..3, truncation share 0..1).
-DIFFICULTY_LIMITS = {
-    "easy": {"min_height": 40.0, "max_occlusion": 0, "max_truncation": 0.15},
-    "moderate": {"min_height": 25.0, "max_occlusion": 1, "max_truncation": 0.30},
-    "hard": {"min_height": 25.0, "max_occlusion": 2, "max_truncation": 0.50},
-}
 
 # 3D IoU a detection needs to be a true positive.
 MIN_OVERLAP_3D = {"Car": 0.7, "Pedestrian": 0.5, "Cyclist": 0.5}
-
-# Ground truth of these classes is ignored (not missed) when evaluating the key.
-NEIGHBOUR_CLASSES = {"Car": "Van", "Pedestrian": "Person_sitting"}
-
-EVALUATED_CLASSES = ("Car", "Pedestrian", "Cyclist")
 
 # Recall points of AP|R40: 1/40 .. 40/40 (recall 0 is left out).
 NUM_RECALL_POINTS = 40
@@ -175,34 +170,6 @@ def kitti_boxes(objects):
     dimensions = np.asarray(objects["dimensions"], dtype=np.float64).reshape(-1, 3)
     rotation = np.asarray(objects["rotation_y"], dtype=np.float64).reshape(-1, 1)
     return np.concatenate([location, dimensions, rotation], axis=1)
-
-
-# === Difficulty ===
-
-def difficulty_levels(heights, occluded, truncated):
-    """Easiest difficulty each ground-truth box belongs to.
-
-    Args:
-        heights: (N,) 2D box heights, pixels.
-        occluded: (N,) KITTI occlusion levels (0 visible .. 3 unknown).
-        truncated: (N,) truncation shares in [0, 1].
-    Returns:
-        (N,) int: 0 easy, 1 moderate, 2 hard, -1 none of them. A box of
-        level k counts in every difficulty >= k.
-    """
-    heights = np.asarray(heights, dtype=np.float64).reshape(-1)
-    occluded = np.asarray(occluded, dtype=np.float64).reshape(-1)
-    truncated = np.asarray(truncated, dtype=np.float64).reshape(-1)
-    levels = np.full(len(heights), -1, dtype=np.int64)
-    for index in reversed(range(len(DIFFICULTIES))):
-        limits = DIFFICULTY_LIMITS[DIFFICULTIES[index]]
-        passes = (
-            (heights >= limits["min_height"])
-            & (occluded <= limits["max_occlusion"])
-            & (truncated <= limits["max_truncation"])
-        )
-        levels[passes] = index
-    return levels
 
 
 # === Matching and statistics ===
@@ -433,9 +400,6 @@ def evaluate_generator(prediction_model, generator, score_threshold=0.5, max_ima
     Returns:
         dict as ``evaluate_kitti``.
     """
-    from eval.evaluate import interpret_outputs
-    from generators.kitti import poses_to_objects, split_projection
-
     priors = np.asarray(generator.get_class_priors(), dtype=np.float64)
     count = generator.size() if max_images is None else min(int(max_images), generator.size())
     predictions, ground_truth = [], []

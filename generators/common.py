@@ -1,6 +1,7 @@
 """The common data generator: load -> filter -> augment -> preprocess -> targets.
 
-``Generator`` is a ``keras.utils.PyDataset`` yielding, per batch,
+``Generator`` is a sequence of batches (``len``, ``[i]``, ``on_epoch_end``;
+``generators.keras_dataset.StepDataset`` hands it to Keras), yielding, per batch,
 ``([images, camera], targets)``:
 
 * ``images``: (B, S, S, 3) float32, preprocessed as the original (ImageNet
@@ -55,19 +56,18 @@ import math
 import warnings
 
 import cv2
-import keras
 import numpy as np
 
-from efficientpose.anchors import (
+from epose.core.anchors import (
     DEFAULT_ANCHOR_PARAMETERS,
     anchors_for_shape,
     assign_anchors,
     bbox_transform,
 )
-from efficientpose.preprocessing import camera_parameters, input_size_for_phi
-from efficientpose.preprocessing import preprocess_image as _preprocess_image
+from epose.core.preprocessing import camera_parameters, input_size_for_phi
+from epose.core.preprocessing import preprocess_image as _preprocess_image
 from generators import augmentation
-from generators.models3d import ModelInfo, cube_corners, sample_points
+from epose.core.models3d import ModelInfo, cube_corners, sample_points
 
 POINT_SOURCES = ("mesh", "cube")
 ANNOTATION_KEYS = ("labels", "bboxes", "rotations", "translations", "translations_x_y_2D")
@@ -158,7 +158,7 @@ def anchor_targets(anchors, annotations_group, num_classes, transformation_width
     return {"classification": classification, "regression": regression, "transformation": transformation}
 
 
-class Generator(keras.utils.PyDataset):
+class Generator:
     """Base generator of EfficientPose / ePose training batches.
 
     Args:
@@ -188,7 +188,6 @@ class Generator(keras.utils.PyDataset):
         scale_targets: bool. Add the 3 scale targets to ``transformation``.
         ignore_padding_anchors: bool. Also ignore anchors centred over the
             zero padding of the input.
-        workers, use_multiprocessing, max_queue_size: passed to PyDataset.
     """
 
     def __init__(
@@ -213,11 +212,7 @@ class Generator(keras.utils.PyDataset):
         loss_model_from=None,
         scale_targets=False,
         ignore_padding_anchors=False,
-        workers=1,
-        use_multiprocessing=False,
-        max_queue_size=10,
     ):
-        super().__init__(workers=workers, use_multiprocessing=use_multiprocessing, max_queue_size=max_queue_size)
         # === Argument checks ===
         if image_size is not None and (not isinstance(image_size, int) or image_size < 128 or image_size % 128):
             raise ValueError(f"image_size must be a positive multiple of 128 (e.g. 256, 512), got {image_size!r}.")
@@ -372,7 +367,7 @@ class Generator(keras.utils.PyDataset):
         )
         return annotations
 
-    # === Order and PyDataset protocol ===
+    # === Order and the sequence protocol ===
     def epoch_order(self, epoch):
         """Image order of pass ``epoch`` over the data (shuffled with the seed when ``shuffle``)."""
         order = np.arange(self.size())
@@ -403,7 +398,7 @@ class Generator(keras.utils.PyDataset):
 
     def __getitem__(self, index):
         inputs, targets = self.compute_inputs_targets(self.batch_indices(index), rng=self.batch_rng(index))
-        # A tuple: Keras 3 turns a PyDataset into tf.data and rejects a list of inputs.
+        # A tuple: Keras 3 turns a dataset into tf.data and rejects a list of inputs.
         return tuple(inputs), targets
 
     def on_epoch_end(self):

@@ -21,7 +21,7 @@ The pose annotations put the object frame at the cube centre, with KITTI's
 axes: x along the length, y along the height (down), z along the width, so
 the rotation is ``rotation_y(rotation_y)`` and the sizes along the object
 axes are (l, h, w); the cube corners follow the KITTI devkit's order
-(``generators.boxes3d.KITTI_CORNER_SIGNS``). The centre is the location
+(``epose.core.geometry.KITTI_CORNER_SIGNS``). The centre is the location
 moved up by h / 2 (y - h/2) and then into camera 2's own frame: ``P2 = K [I |
 b]`` with ``b = K^-1 P2[:, 3]`` (about 6 cm along x), so that projecting with
 K alone (the network's camera input) equals projecting with P2.
@@ -35,8 +35,8 @@ import pathlib
 
 import numpy as np
 
-from eval.kitti import DIFFICULTIES, difficulty_levels
-from generators import boxes3d
+from epose.core.datasets import DIFFICULTIES, difficulty_levels
+from epose.core import geometry
 from generators.nuscenes import DrivingGenerator, annotation_priors
 
 # === Dataset facts as data ===
@@ -259,9 +259,9 @@ def frame_annotations(objects, projection, image_size, class_names=DEFAULT_CLASS
     bbox = objects["bbox"].reshape(-1, 4)
     difficulty = difficulty_levels(bbox[:, 3] - bbox[:, 1], objects["occluded"], objects["truncated"])
     centres = location_to_camera_centre(objects["location"], objects["dimensions"], offset)
-    R = boxes3d.rotation_y(objects["rotation_y"]).reshape(n, 3, 3)
+    R = geometry.rotation_y(objects["rotation_y"]).reshape(n, 3, 3)
     sizes = dimensions_to_sizes(objects["dimensions"])
-    corners = boxes3d.posed_corners(sizes, R, centres, order="kitti").reshape(n, 8, 3)
+    corners = geometry.posed_corners(sizes, R, centres, order="kitti").reshape(n, 8, 3)
     limit = DIFFICULTIES.index(max_difficulty) if max_difficulty is not None else None
     failures = {
         "dontcare": names == "DontCare",
@@ -269,18 +269,18 @@ def frame_annotations(objects, projection, image_size, class_names=DEFAULT_CLASS
         "difficulty": np.zeros(n, dtype=bool) if limit is None else ~((difficulty >= 0) & (difficulty <= limit)),
         "behind_camera": centres[:, 2] <= min_depth,
     }
-    keep, counts = boxes3d.apply_drop_rules(failures, DROP_RULES)
+    keep, counts = geometry.apply_drop_rules(failures, DROP_RULES)
     annotations = {
         "labels": labels[keep],
-        "bboxes": boxes3d.clip_boxes(bbox[keep], image_size),
-        "rotations": boxes3d.matrix_to_axis_angle(R[keep]).reshape(-1, 3),
+        "bboxes": geometry.clip_boxes(bbox[keep], image_size),
+        "rotations": geometry.matrix_to_axis_angle(R[keep]).reshape(-1, 3),
         "rotation_matrices": R[keep],
         "translations": centres[keep],
-        "translations_x_y_2D": boxes3d.project_points(centres[keep][:, None, :], K).reshape(-1, 2),
+        "translations_x_y_2D": geometry.project_points(centres[keep][:, None, :], K).reshape(-1, 2),
         "sizes": sizes[keep],
         "dimensions": objects["dimensions"].reshape(-1, 3)[keep],
         "corners": corners[keep],
-        "corners_2d": boxes3d.project_points(corners[keep], K).reshape(-1, 8, 2),
+        "corners_2d": geometry.project_points(corners[keep], K).reshape(-1, 8, 2),
         "difficulty": difficulty[keep],
         "truncated": objects["truncated"][keep],
         "occluded": objects["occluded"][keep],
@@ -311,7 +311,7 @@ def poses_to_objects(labels, scores, rotations, translations, sizes, class_names
     sizes_m = np.asarray(sizes, dtype=np.float64).reshape(n, 3) / units_per_metre
     dimensions = sizes_m[:, [1, 2, 0]]
     centres = np.asarray(translations, dtype=np.float64).reshape(n, 3) / units_per_metre
-    rotation_y = boxes3d.yaw_of_matrix_y(boxes3d.axis_angle_to_matrix(np.asarray(rotations).reshape(n, 3)))
+    rotation_y = geometry.yaw_of_matrix_y(geometry.axis_angle_to_matrix(np.asarray(rotations).reshape(n, 3)))
     objects = {
         "name": np.array([class_names[label] for label in labels], dtype=object),
         "truncated": np.zeros(n),

@@ -35,9 +35,9 @@ import warnings
 import cv2
 import numpy as np
 
-from generators import datasets
+from epose.core import datasets
 from generators.common import Generator, ObjectModel
-from generators.models3d import read_models_info, read_ply_vertices, read_yaml
+from epose.core.models3d import read_models_info, read_ply_vertices, read_yaml
 
 SPLIT_FILES = {True: "train.txt", False: "test.txt"}
 

@@ -37,7 +37,7 @@ depth of driving scenes (about 2-80 m) near 0.2-8, as Linemod's default of
 1000 does for its 0.3-1.5 m in mm. Rotations map the devkit's box frame
 (x forward = length, y left = width, z up = height) into the camera frame
 (x right, y down, z forward); the cube corners are in the devkit's order
-(``generators.boxes3d.NUSCENES_CORNER_SIGNS``).
+(``epose.core.geometry.NUSCENES_CORNER_SIGNS``).
 """
 
 from __future__ import annotations
@@ -47,55 +47,18 @@ import pathlib
 
 import numpy as np
 
-from generators import boxes3d
+from epose.core import geometry
 from generators.common import Generator, ObjectModel
-from generators.models3d import ModelInfo
+from epose.core.datasets import (
+    CATEGORY_TO_DETECTION,
+    DETECTION_CLASSES,
+    NUSCENES_SYMMETRIC_CLASSES as SYMMETRIC_CLASSES,
+    VISIBILITY_LEVELS,
+)
+from epose.core.models3d import ModelInfo
 from generators.nuscenes_tables import CAMERAS, load_tables, scenes_of_split
 
 # === Dataset facts as data ===
-
-# The 10 classes of the nuScenes detection task, in label order.
-DETECTION_CLASSES = (
-    "barrier",
-    "bicycle",
-    "bus",
-    "car",
-    "construction_vehicle",
-    "motorcycle",
-    "pedestrian",
-    "traffic_cone",
-    "trailer",
-    "truck",
-)
-
-# General nuScenes category -> detection class (devkit
-# `eval/detection/utils.py`); categories not listed (animals, personal
-# mobility, strollers, wheelchairs, debris, ...) have no detection class.
-CATEGORY_TO_DETECTION = {
-    "movable_object.barrier": "barrier",
-    "vehicle.bicycle": "bicycle",
-    "vehicle.bus.bendy": "bus",
-    "vehicle.bus.rigid": "bus",
-    "vehicle.car": "car",
-    "vehicle.construction": "construction_vehicle",
-    "vehicle.motorcycle": "motorcycle",
-    "human.pedestrian.adult": "pedestrian",
-    "human.pedestrian.child": "pedestrian",
-    "human.pedestrian.construction_worker": "pedestrian",
-    "human.pedestrian.police_officer": "pedestrian",
-    "movable_object.trafficcone": "traffic_cone",
-    "vehicle.trailer": "trailer",
-    "vehicle.truck": "truck",
-}
-
-# Visibility token -> level: the share of the object visible over all six
-# camera images, in percent bins.
-VISIBILITY_LEVELS = {"1": "v0-40", "2": "v40-60", "3": "v60-80", "4": "v80-100"}
-
-# Classes whose pose is ambiguous under rotation: the nuScenes detection
-# metric ignores the orientation of traffic cones and scores barriers modulo
-# pi. They are trained with ADD-S.
-SYMMETRIC_CLASSES = ("barrier", "traffic_cone")
 
 # Default translation_scale_norm, in metres (multiplied by units_per_metre).
 DEFAULT_TRANSLATION_SCALE_NORM_M = 10.0
@@ -156,7 +119,7 @@ class VisibilityFilter:
 
 def pose_of(record):
     """(R (3, 3), t (3,) metres) of an ego_pose or calibrated_sensor record."""
-    return boxes3d.quaternion_to_matrix(record["rotation"]), np.asarray(record["translation"], dtype=np.float64)
+    return geometry.quaternion_to_matrix(record["rotation"]), np.asarray(record["translation"], dtype=np.float64)
 
 
 def boxes_to_camera(translations, rotations, ego_pose, calibrated_sensor):
@@ -172,10 +135,10 @@ def boxes_to_camera(translations, rotations, ego_pose, calibrated_sensor):
         dict with ``rotation`` (N, 3, 3) box frame -> camera frame and
         ``translation`` (N, 3) box centres in the camera frame, metres.
     """
-    R = boxes3d.quaternion_to_matrix(np.asarray(rotations, dtype=np.float64).reshape(-1, 4))
+    R = geometry.quaternion_to_matrix(np.asarray(rotations, dtype=np.float64).reshape(-1, 4))
     t = np.asarray(translations, dtype=np.float64).reshape(-1, 3)
-    R, t = boxes3d.compose_inverse(R, t, *pose_of(ego_pose))
-    R, t = boxes3d.compose_inverse(R, t, *pose_of(calibrated_sensor))
+    R, t = geometry.compose_inverse(R, t, *pose_of(ego_pose))
+    R, t = geometry.compose_inverse(R, t, *pose_of(calibrated_sensor))
     return {"rotation": R, "translation": t}
 
 
@@ -319,8 +282,8 @@ def frame_annotations(frame, boxes, class_names=DETECTION_CLASSES, box_filter=Vi
     posed = boxes_to_camera(boxes["translation"], boxes["rotation"], frame["ego_pose"], frame["calibrated_sensor"])
     size = boxes["size"]
     extents = size[:, [1, 0, 2]]  # (w, l, h) -> (l, w, h) along the box's x, y, z
-    corners = boxes3d.posed_corners(extents, posed["rotation"], posed["translation"], order="nuscenes")
-    projection = boxes3d.project_cubes(
+    corners = geometry.posed_corners(extents, posed["rotation"], posed["translation"], order="nuscenes")
+    projection = geometry.project_cubes(
         corners.reshape(n, 8, 3), frame["camera_matrix"], frame["image_size"], box_filter.min_depth
     )
     failures = {
@@ -330,15 +293,15 @@ def frame_annotations(frame, boxes, class_names=DETECTION_CLASSES, box_filter=Vi
         "behind_camera": ~projection["in_front"],
         "outside_image": projection["inside_fraction"] < box_filter.min_inside_fraction,
     }
-    keep, counts = boxes3d.apply_drop_rules(failures, DROP_RULES)
+    keep, counts = geometry.apply_drop_rules(failures, DROP_RULES)
     centres = posed["translation"][keep]
     annotations = {
         "labels": labels[keep],
         "bboxes": projection["clipped_boxes"][keep],
-        "rotations": boxes3d.matrix_to_axis_angle(posed["rotation"][keep]).reshape(-1, 3),
+        "rotations": geometry.matrix_to_axis_angle(posed["rotation"][keep]).reshape(-1, 3),
         "rotation_matrices": posed["rotation"][keep],
         "translations": centres,
-        "translations_x_y_2D": boxes3d.project_points(centres[:, None, :], frame["camera_matrix"]).reshape(-1, 2),
+        "translations_x_y_2D": geometry.project_points(centres[:, None, :], frame["camera_matrix"]).reshape(-1, 2),
         "sizes": extents[keep],
         "size_wlh": size[keep],
         "corners": corners.reshape(n, 8, 3)[keep],
@@ -597,7 +560,7 @@ class DrivingGenerator(Generator):
         annotations = self._annotations[image_index]
         width, height = self._image_sizes[image_index]
         depths = np.linalg.norm(annotations["translations"], axis=1)
-        return boxes3d.cube_masks(annotations["corners_2d"], depths, (height, width))
+        return geometry.cube_masks(annotations["corners_2d"], depths, (height, width))
 
     def mask_values(self, annotations):
         return annotations["mask_values"]

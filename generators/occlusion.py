@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import os
 
-from generators import datasets
+from epose.core import datasets
 from generators.linemod import LinemodFormatGenerator
 
 

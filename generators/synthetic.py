@@ -33,7 +33,7 @@ import numpy as np
 import yaml
 from scipy.spatial.transform import Rotation
 
-from generators import meshes
+from epose.core import meshes
 
 # === Dataset facts ===
 

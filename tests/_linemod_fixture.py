@@ -16,8 +16,8 @@ import numpy as np
 import yaml
 from plyfile import PlyData, PlyElement
 
-from generators import datasets
-from generators.models3d import cube_corners
+from epose.core import datasets
+from epose.core.models3d import cube_corners
 
 LINEMOD_K = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
 IMAGE_SHAPE = (480, 640)

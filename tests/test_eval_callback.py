@@ -15,7 +15,7 @@ import keras
 import numpy as np
 import pytest
 
-from efficientpose.preprocessing import camera_parameters, preprocess_image
+from epose.core.preprocessing import camera_parameters, preprocess_image
 from eval import EvaluateCallback, evaluate, interpret_outputs
 from eval.metrics import axis_angle_to_matrix
 

@@ -7,7 +7,7 @@ import pytest
 
 import efficientpose as ep
 from efficientpose.weights import save_weights
-from eval.cli import main
+from epose.apps.evaluate_cli import main
 from tests._driving_fixtures import write_kitti
 from tests._linemod_fixture import make_linemod
 

@@ -1,4 +1,4 @@
-"""efficientpose.export: parity of SavedModel, ONNX and TFLite exports with Keras at input 128; numpy NMS."""
+"""epose.apps.export: parity of SavedModel, ONNX and TFLite exports with Keras at input 128; numpy NMS."""
 
 import importlib.util
 import json
@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from efficientpose import export
+from epose.apps import export
 from tests._inference_fixture import CX, CY, FX, FY, NUM_CLASSES, SIZE, camera_matrix, tiny_model, write_images
 
 ONNX_MISSING = [m for m in ("onnx", "onnxruntime", "tf2onnx") if importlib.util.find_spec(m) is None]

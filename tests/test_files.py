@@ -1,10 +1,10 @@
-"""efficientpose.files.write_atomically: whole files or none."""
+"""epose.core.files.write_atomically: whole files or none."""
 
 import os
 
 import pytest
 
-from efficientpose import files
+from epose.core import files
 
 
 def test_writes_text_and_bytes_and_creates_the_folder(tmp_path):

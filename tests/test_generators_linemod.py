@@ -5,9 +5,9 @@ import pickle
 import numpy as np
 import pytest
 
-from generators import datasets
+from epose.core import datasets
 from generators.augmentation import project_points
-from generators.models3d import sample_points
+from epose.core.models3d import sample_points
 from generators.linemod import LineModGenerator, LinemodGenerator
 from generators.occlusion import OcclusionGenerator
 from tests import _linemod_fixture as fixture

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from efficientpose.anchors import anchors_for_shape
+from epose.core.anchors import anchors_for_shape
 from generators.common import Generator, ObjectModel
-from generators.models3d import ModelInfo
+from epose.core.models3d import ModelInfo
 
 
 class OneBoxGenerator(Generator):

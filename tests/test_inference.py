@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from efficientpose import inference as inf
+from epose.apps import inference as inf
 from tests._inference_fixture import CX, CY, FX, FY, NUM_CLASSES, SIZE, camera_matrix, tiny_model, write_images
 
 CAMERA_FLAG = f"{FX},{FY},{CX},{CY}"

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from eval import kitti as kitti_eval
-from generators import boxes3d
+from epose.core import geometry
 from generators import kitti
 from tests import _driving_fixtures as fx
 
@@ -150,7 +150,7 @@ def test_frame_annotations_centre_corners_and_counts(root):
     # Projecting with K equals projecting the rectified point with P2: (2742, 1525, 20) / 20.
     np.testing.assert_allclose(a["translations_x_y_2D"][0], [137.1, 76.25], atol=1e-9)
     np.testing.assert_allclose(a["sizes"][0], [4.0, 1.5, 1.6])  # (l, h, w)
-    np.testing.assert_allclose(boxes3d.axis_angle_to_matrix(a["rotations"][0]), boxes3d.rotation_y(0.3), atol=1e-9)
+    np.testing.assert_allclose(geometry.axis_angle_to_matrix(a["rotations"][0]), geometry.rotation_y(0.3), atol=1e-9)
     # Corner 0 = (l/2, h/2, w/2) turned by 0.3 about y: bottom face, front-right.
     c, s = math.cos(0.3), math.sin(0.3)
     expected = np.array([1.06 + 2 * c + 0.8 * s, 0.75 + 0.75, 20.0 - 2 * s + 0.8 * c])

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import efficientpose as ep
-from efficientpose.anchors import (
+from epose.core.anchors import (
     anchors_for_shape,
     assign_anchors,
     bbox_transform,

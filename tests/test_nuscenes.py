@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from generators import boxes3d
+from epose.core import geometry
 from generators import nuscenes
 from generators import nuscenes_tables
 from tests import _driving_fixtures as fx
@@ -20,7 +20,7 @@ def dataroot(tmp_path_factory):
 # === Geometry (hand-computed) ===
 
 def test_corner_order_is_the_devkits():
-    corners = boxes3d.cube_corners([4.0, 2.0, 1.5], order="nuscenes")  # (l, w, h)
+    corners = geometry.cube_corners([4.0, 2.0, 1.5], order="nuscenes")  # (l, w, h)
     expected = np.array([
         [2, 1, 0.75], [2, -1, 0.75], [2, -1, -0.75], [2, 1, -0.75],
         [-2, 1, 0.75], [-2, -1, 0.75], [-2, -1, -0.75], [-2, 1, -0.75],
@@ -29,36 +29,36 @@ def test_corner_order_is_the_devkits():
 
 
 def test_kitti_corner_order():
-    corners = boxes3d.cube_corners([4.0, 1.5, 2.0], order="kitti")  # (l, h, w)
+    corners = geometry.cube_corners([4.0, 1.5, 2.0], order="kitti")  # (l, h, w)
     np.testing.assert_allclose(corners[0], [2, 0.75, 1])
     np.testing.assert_allclose(corners[2], [-2, 0.75, -1])
     np.testing.assert_allclose(corners[4], [2, -0.75, 1])
     with pytest.raises(ValueError, match="order must be one of"):
-        boxes3d.cube_corners([1, 1, 1], order="waymo")
+        geometry.cube_corners([1, 1, 1], order="waymo")
 
 
 def test_quaternion_and_axis_angle_round_trip():
     q = [math.cos(0.3), 0.0, 0.0, math.sin(0.3)]  # 0.6 rad about z
-    R = boxes3d.quaternion_to_matrix(q)
+    R = geometry.quaternion_to_matrix(q)
     np.testing.assert_allclose(R[:2, :2], [[math.cos(0.6), -math.sin(0.6)], [math.sin(0.6), math.cos(0.6)]], atol=1e-12)
-    np.testing.assert_allclose(boxes3d.matrix_to_quaternion(R), q, atol=1e-12)
-    np.testing.assert_allclose(boxes3d.matrix_to_axis_angle(R), [0, 0, 0.6], atol=1e-12)
-    np.testing.assert_allclose(boxes3d.axis_angle_to_matrix([0, 0, 0.6]), R, atol=1e-12)
-    np.testing.assert_allclose(boxes3d.rotation_y(math.pi / 2) @ [1, 0, 0], [0, 0, -1], atol=1e-12)
+    np.testing.assert_allclose(geometry.matrix_to_quaternion(R), q, atol=1e-12)
+    np.testing.assert_allclose(geometry.matrix_to_axis_angle(R), [0, 0, 0.6], atol=1e-12)
+    np.testing.assert_allclose(geometry.axis_angle_to_matrix([0, 0, 0.6]), R, atol=1e-12)
+    np.testing.assert_allclose(geometry.rotation_y(math.pi / 2) @ [1, 0, 0], [0, 0, -1], atol=1e-12)
 
 
 def test_projection_and_clipped_box():
     K = np.array(fx.NUSCENES_K)
-    uv = boxes3d.project_points([[1.0, -0.5, 10.0]], K)
+    uv = geometry.project_points([[1.0, -0.5, 10.0]], K)
     np.testing.assert_allclose(uv, [[90.0, 40.0]])
     # A cube whose box spans u 60..100 (half beyond the right edge at 80 of an 80-wide image).
-    corners = boxes3d.posed_corners([2.0, 0.001, 0.5], np.eye(3), [0.0, 0.0, 10.0])  # x +-1, y +-0.0005
+    corners = geometry.posed_corners([2.0, 0.001, 0.5], np.eye(3), [0.0, 0.0, 10.0])  # x +-1, y +-0.0005
     corners[..., 2] = 10.0  # flatten in depth: u = 80 + 10 x
-    result = boxes3d.project_cubes(corners[None], K, (80, 90))
+    result = geometry.project_cubes(corners[None], K, (80, 90))
     np.testing.assert_allclose(result["boxes"][0], [70.0, 45.0 - 0.005, 90.0, 45.0 + 0.005], atol=1e-9)
     np.testing.assert_allclose(result["clipped_boxes"][0][[0, 2]], [70.0, 80.0])
     assert result["inside_fraction"][0] == pytest.approx(0.5)
-    behind = boxes3d.project_cubes(corners[None] - [0, 0, 10.05], K, (80, 90))
+    behind = geometry.project_cubes(corners[None] - [0, 0, 10.05], K, (80, 90))
     assert not behind["in_front"][0] and behind["inside_fraction"][0] == 0.0
 
 
@@ -124,7 +124,7 @@ def test_visibility_counts_and_kept_box(dataroot):
     x1, y1 = 80 - 300 / 18, 45 - 25 / 18
     x2, y2 = 80 - 100 / 22, 45 + 125 / 18
     np.testing.assert_allclose(kept["bboxes"][0], [x1, y1, x2, y2], atol=1e-9)
-    np.testing.assert_allclose(boxes3d.axis_angle_to_matrix(kept["rotations"][0]),
+    np.testing.assert_allclose(geometry.axis_angle_to_matrix(kept["rotations"][0]),
                                [[0, -1, 0], [0, 0, -1], [1, 0, 0]], atol=1e-9)
 
 

@@ -1,4 +1,4 @@
-"""efficientpose.onnx_rewrite: GroupNormalization as InstanceNormalization in the ONNX graph, same outputs."""
+"""epose.apps.onnx_rewrite: GroupNormalization as InstanceNormalization in the ONNX graph, same outputs."""
 
 import importlib.util
 
@@ -32,7 +32,7 @@ def _model():
 def _export(model, path, specs):
     import tensorflow as tf
 
-    from efficientpose import export
+    from epose.apps import export
 
     signature = [tf.TensorSpec((None, 12, 16, 3), tf.float32, name="image")]
     export.write_onnx(lambda image: {"out": tf.identity(model(image, training=False), name="out")},
@@ -49,7 +49,7 @@ def _run(path, x):
 def test_group_norms_become_instance_norms_with_the_same_outputs(tmp_path):
     import onnx
 
-    from efficientpose import export
+    from epose.apps import export
 
     model = _model()
     specs = export.group_norm_specs(model)
@@ -75,8 +75,8 @@ def test_group_norms_become_instance_norms_with_the_same_outputs(tmp_path):
 def test_a_scope_that_is_not_found_leaves_the_graph_as_it_was(tmp_path):
     import onnx
 
-    from efficientpose import export
-    from efficientpose.onnx_rewrite import GroupNormSpec, group_norms_to_instance_norms
+    from epose.apps import export
+    from epose.apps.onnx_rewrite import GroupNormSpec, group_norms_to_instance_norms
 
     model = _model()
     _export(model, tmp_path / "plain.onnx", ())

@@ -16,7 +16,9 @@ import yaml
 
 pytest.importorskip("pybullet")
 
-from generators import default_data, meshes, synthetic  # noqa: E402
+from epose.core import meshes
+
+from generators import default_data, synthetic  # noqa: E402
 
 PROJECT_ROOT = pathlib.Path(__file__).resolve().parents[1]
 SMALL = (320, 240)

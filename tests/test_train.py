@@ -1,4 +1,4 @@
-"""Tests of train.py / efficientpose.training on a tiny generated Linemod dataset.
+"""Tests of train.py / epose.apps.training on a tiny generated Linemod dataset.
 
 Every run uses phi 0 at 128 px. The smoke, resume and bad-input runs are
 eager (``--run-eagerly``): a few steps then cost seconds, while tracing the
@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 import train
-from efficientpose import training
+from epose.apps import training
 from tests._linemod_fixture import make_linemod
 
 BASE = ["--phi", "0", "--image-size", "128", "--workers", "0", "--seed", "0"]
@@ -144,7 +144,7 @@ MIRRORED_SCRIPT = textwrap.dedent("""
     import tensorflow as tf
     cpu = tf.config.list_physical_devices("CPU")[0]
     tf.config.set_logical_device_configuration(cpu, [tf.config.LogicalDeviceConfiguration()] * 2)
-    from efficientpose import training
+    from epose.apps import training
     result = training.train(sys.argv[1:])
     strategy = result.model.training.distribute_strategy
     print("RESULT " + json.dumps({"exit_code": result.exit_code, "replicas": strategy.num_replicas_in_sync,

@@ -5,7 +5,7 @@ import json
 import pytest
 
 import train
-from eval.cli import main as evaluate_main
+from epose.apps.evaluate_cli import main as evaluate_main
 from tests._driving_fixtures import write_kitti, write_nuscenes
 
 WRITERS = {"kitti": write_kitti, "nuscenes": write_nuscenes}

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import efficientpose as ep
-from efficientpose.naming import keras_name, original_name
+from epose.core.naming import keras_name, original_name
 from efficientpose.weights import WeightsMismatchError, load_weights, read_legacy_hdf5, save_weights
 
 FIXTURES = {

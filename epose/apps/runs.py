@@ -60,7 +60,7 @@ def load_run_model(run_dir, weights="best"):
     Returns:
         EfficientPose (``.training``, ``.prediction``, ``.config``).
     """
-    from efficientpose.config import ModelConfig
+    from epose.core.config import ModelConfig
     from efficientpose.model import build_from_config
 
     config = read_run_config(run_dir)
@@ -140,7 +140,7 @@ def model_config(config_path=None, **overrides):
     Raises:
         BadInput: no phi / num_classes anywhere, or an invalid configuration.
     """
-    from efficientpose.config import ModelConfig
+    from epose.core.config import ModelConfig
 
     values, whole = {}, {}
     if config_path is not None:

@@ -53,8 +53,9 @@ import time
 import keras
 import numpy as np
 
-from efficientpose.files import write_atomically
-from efficientpose.runs import (  # noqa: F401  (re-exported: the run-folder format lives in runs)
+from epose.core.files import write_atomically
+from generators import keras_dataset
+from epose.apps.runs import (  # noqa: F401  (re-exported: the run-folder format lives in runs)
     CHECKPOINT_DIR,
     CONFIG_FILE,
     RUN_FORMAT,
@@ -330,49 +331,6 @@ def run_name(args) -> str:
 
 
 # === Data ===
-
-
-class StepDataset(keras.utils.PyDataset):
-    """Training batches as one endless, seeded stream cut into epochs of ``steps`` batches.
-
-    Keras epoch ``e``, batch ``i`` is global batch ``g = e * steps + i``:
-    pass ``g // len(generator)`` over the data, batch ``g % len(generator)``
-    of that pass (image order shuffled per pass, augmentation seeded per
-    (pass, batch)). So ``--steps`` need not divide the data, no image
-    repeats its augmentation within a pass, and a resumed run continues
-    the stream exactly.
-
-    Args:
-        generator: ``generators.common.Generator`` (training split).
-        steps: int. Batches per Keras epoch.
-        epoch: int. The Keras epoch the stream starts at (resume).
-        workers, use_multiprocessing, max_queue_size: PyDataset options.
-    """
-
-    def __init__(self, generator, steps, epoch=0, workers=1, use_multiprocessing=False, max_queue_size=10):
-        super().__init__(workers=workers, use_multiprocessing=use_multiprocessing, max_queue_size=max_queue_size)
-        self.generator, self.steps, self.epoch = generator, int(steps), int(epoch)
-        self._orders = {}
-
-    def __len__(self):
-        return self.steps
-
-    def _order(self, data_pass):
-        order = self._orders.get(data_pass)
-        if order is None:
-            order = self.generator.epoch_order(data_pass)
-            self._orders = {data_pass: order, **{k: v for k, v in self._orders.items() if k >= data_pass - 1}}
-        return order
-
-    def __getitem__(self, index):
-        data_pass, batch = divmod(self.epoch * self.steps + int(index), len(self.generator))
-        group = self.generator.batch_group(self._order(data_pass), batch)
-        rng = self.generator.augmentation_rng(data_pass, batch)
-        inputs, targets = self.generator.compute_inputs_targets(group, rng=rng)
-        return tuple(inputs), targets
-
-    def on_epoch_end(self):
-        self.epoch += 1
 
 
 def create_generator(args, train, size_priors=None):
@@ -890,7 +848,7 @@ def train(argv=None, extra_callbacks=()) -> TrainResult:
 
     callbacks = create_callbacks(model, validation_generator, args, run_dir, config, state, write_files)
     callbacks += list(extra_callbacks)
-    data = StepDataset(train_generator, args.steps, epoch=initial_epoch, workers=max(args.workers, 1),
+    data = keras_dataset.StepDataset(train_generator, args.steps, epoch=initial_epoch, workers=max(args.workers, 1),
                        use_multiprocessing=args.multiprocessing, max_queue_size=args.max_queue_size)
     if initial_epoch >= args.epochs:
         print(f"{run_dir} finished {initial_epoch} epochs already (--epochs {args.epochs}); nothing to do.")

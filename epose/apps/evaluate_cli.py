@@ -20,7 +20,7 @@ EXIT_OK, EXIT_BAD_INPUT = 0, 2
 
 
 def build_parser():
-    from efficientpose.training import add_dataset_subcommands
+    from epose.apps.training import add_dataset_subcommands
 
     parser = argparse.ArgumentParser(prog="evaluate.py", description="Evaluate EfficientPose / ePose (Keras 3).")
     add_dataset_subcommands(parser, "evaluate.py")
@@ -62,8 +62,8 @@ def run(argv=None) -> dict:
     """Parses, builds the generator and the model, evaluates; returns the result dict."""
     import os
 
-    from efficientpose.runs import BadInput, load_model, model_config, resolve_weights
-    from efficientpose.training import ORIGINAL_OBJECT_ID, create_generator, dataset_path
+    from epose.apps.runs import BadInput, load_model, model_config, resolve_weights
+    from epose.apps.training import ORIGINAL_OBJECT_ID, create_generator, dataset_path
 
     args = build_parser().parse_args(argv)
     if args.dataset_type is None:
@@ -114,7 +114,7 @@ def run(argv=None) -> dict:
 
 
 def main(argv=None) -> int:
-    from efficientpose.runs import BadInput
+    from epose.apps.runs import BadInput
 
     try:
         run(argv)

@@ -15,6 +15,8 @@ the bowl 3 and the cup 7, so both conventions agree on its 13 objects.)
 
 from __future__ import annotations
 
+import numpy as np
+
 # Linemod object id -> name (all 15 objects of the original Linemod).
 LINEMOD_OBJECTS: dict[int, str] = {
     1: "ape",
@@ -101,3 +103,95 @@ def symmetric_object_ids(dataset: str, convention="bop") -> frozenset[int]:
 def object_name(object_id: int) -> str:
     """Name of a Linemod object id (``"object_NN"`` for ids outside the table)."""
     return LINEMOD_OBJECTS.get(int(object_id), f"object_{int(object_id):02d}")
+
+
+# === KITTI (object benchmark): difficulty rules ===
+
+DIFFICULTIES = ("easy", "moderate", "hard")
+
+# Difficulty -> limits on a ground-truth box (pixels, KITTI occlusion level
+# 0..3, truncation share 0..1).
+DIFFICULTY_LIMITS = {
+    "easy": {"min_height": 40.0, "max_occlusion": 0, "max_truncation": 0.15},
+    "moderate": {"min_height": 25.0, "max_occlusion": 1, "max_truncation": 0.30},
+    "hard": {"min_height": 25.0, "max_occlusion": 2, "max_truncation": 0.50},
+}
+
+# Ground truth of these classes is ignored (not missed) when evaluating the key.
+NEIGHBOUR_CLASSES = {"Car": "Van", "Pedestrian": "Person_sitting"}
+
+EVALUATED_CLASSES = ("Car", "Pedestrian", "Cyclist")
+
+
+def difficulty_levels(heights, occluded, truncated):
+    """Easiest difficulty each ground-truth box belongs to.
+
+    Args:
+        heights: (N,) 2D box heights, pixels.
+        occluded: (N,) KITTI occlusion levels (0 visible .. 3 unknown).
+        truncated: (N,) truncation shares in [0, 1].
+    Returns:
+        (N,) int: 0 easy, 1 moderate, 2 hard, -1 none of them. A box of
+        level k counts in every difficulty >= k.
+    """
+    heights = np.asarray(heights, dtype=np.float64).reshape(-1)
+    occluded = np.asarray(occluded, dtype=np.float64).reshape(-1)
+    truncated = np.asarray(truncated, dtype=np.float64).reshape(-1)
+    levels = np.full(len(heights), -1, dtype=np.int64)
+    for index in reversed(range(len(DIFFICULTIES))):
+        limits = DIFFICULTY_LIMITS[DIFFICULTIES[index]]
+        passes = (
+            (heights >= limits["min_height"])
+            & (occluded <= limits["max_occlusion"])
+            & (truncated <= limits["max_truncation"])
+        )
+        levels[passes] = index
+    return levels
+
+
+
+
+# === nuScenes (detection task): classes ===
+
+# The 10 classes of the nuScenes detection task, in label order.
+DETECTION_CLASSES = (
+    "barrier",
+    "bicycle",
+    "bus",
+    "car",
+    "construction_vehicle",
+    "motorcycle",
+    "pedestrian",
+    "traffic_cone",
+    "trailer",
+    "truck",
+)
+
+# General nuScenes category -> detection class (devkit
+# `eval/detection/utils.py`); categories not listed (animals, personal
+# mobility, strollers, wheelchairs, debris, ...) have no detection class.
+CATEGORY_TO_DETECTION = {
+    "movable_object.barrier": "barrier",
+    "vehicle.bicycle": "bicycle",
+    "vehicle.bus.bendy": "bus",
+    "vehicle.bus.rigid": "bus",
+    "vehicle.car": "car",
+    "vehicle.construction": "construction_vehicle",
+    "vehicle.motorcycle": "motorcycle",
+    "human.pedestrian.adult": "pedestrian",
+    "human.pedestrian.child": "pedestrian",
+    "human.pedestrian.construction_worker": "pedestrian",
+    "human.pedestrian.police_officer": "pedestrian",
+    "movable_object.trafficcone": "traffic_cone",
+    "vehicle.trailer": "trailer",
+    "vehicle.truck": "truck",
+}
+
+# Visibility token -> level: the share of the object visible over all six
+# camera images, in percent bins.
+VISIBILITY_LEVELS = {"1": "v0-40", "2": "v40-60", "3": "v60-80", "4": "v80-100"}
+
+# Classes whose pose is ambiguous under rotation: the nuScenes detection
+# metric ignores the orientation of traffic cones and scores barriers modulo
+# pi. They are trained with ADD-S.
+NUSCENES_SYMMETRIC_CLASSES = ("barrier", "traffic_cone")

@@ -5,7 +5,7 @@ The pieces the ``inference.py`` script is made of:
 * ``add_model_arguments`` / ``load_predictor``: a model from an original ``.h5``,
   this project's checkpoint or run folder (whose ``config.json`` supplies phi and
   classes), explicit ``--phi/--num-classes/--scale-subnet`` flags, or an export
-  (SavedModel folder, ``.onnx``, ``.tflite``; see ``efficientpose.export``).
+  (SavedModel folder, ``.onnx``, ``.tflite``; see ``epose.apps.export``).
 * ``parse_camera_matrix`` / ``read_camera_file`` -> ``CameraSource``: intrinsics
   from ``fx,fy,cx,cy`` (or 9 row-major values), a Linemod ``info.yml``
   (``{img_id: {cam_K: 9 values}}``, looked up by the image's integer file stem,
@@ -35,8 +35,8 @@ import warnings
 
 import numpy as np
 
-from efficientpose.files import write_atomically
-from efficientpose.runs import CONFIG_FILE, BadInput
+from epose.core.files import write_atomically
+from epose.apps.runs import CONFIG_FILE, BadInput
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 VIDEO_EXTENSIONS = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg")
@@ -172,7 +172,7 @@ def parse_class_names(value, num_classes):
 
 
 def _cube_from_entry(entry, what):
-    from generators.models3d import cube_corners
+    from epose.core.models3d import cube_corners
 
     if isinstance(entry, dict) and all(k in entry for k in ("min_x", "min_y", "min_z", "size_x", "size_y", "size_z")):
         return cube_corners([entry["min_x"], entry["min_y"], entry["min_z"]],
@@ -197,7 +197,7 @@ def read_cubes(path, num_classes, object_ids=None, default_size=DEFAULT_CUBE_SIZ
     Returns:
         {class id: (8, 3) float64}.
     """
-    from generators.models3d import cube_corners
+    from epose.core.models3d import cube_corners
 
     half = default_size / 2.0
     cubes = {c: cube_corners([-half] * 3, [default_size] * 3) for c in range(num_classes)}
@@ -232,7 +232,7 @@ def read_cubes(path, num_classes, object_ids=None, default_size=DEFAULT_CUBE_SIZ
 
 
 def add_model_arguments(parser):
-    """The model flags shared by inference.py and ``python -m efficientpose.export``."""
+    """The model flags shared by inference.py and ``python -m epose.apps.export``."""
     group = parser.add_argument_group("model")
     group.add_argument("--weights", required=True,
                        help="original .h5, this project's checkpoint or run folder, or an export "
@@ -258,7 +258,7 @@ def is_export(path):
 
 
 def _keras_model_and_extra(args):
-    from efficientpose.runs import load_model
+    from epose.apps.runs import load_model
 
     return load_model(args.weights, args.config, phi=args.phi, num_classes=args.num_classes,
                       scale_subnet=args.scale_subnet, norm=args.norm, input_size=args.input_size,
@@ -296,7 +296,7 @@ def load_predictor(args):
     if not pathlib.Path(args.weights).exists():
         raise BadInput(f"Weights {args.weights!r} do not exist.")
     if is_export(args.weights):
-        from efficientpose.export import ExportedModel
+        from epose.apps.export import ExportedModel
 
         model = ExportedModel(args.weights, score_threshold=args.score_threshold, spin=not args.no_spin)
         cfg = model.config
@@ -306,7 +306,7 @@ def load_predictor(args):
                          description=f"{model.format} export {args.weights}")
     model, weights, extra = _keras_model_and_extra(args)
     cfg = model.config
-    from efficientpose.runs import class_names
+    from epose.apps.runs import class_names
 
     names = class_names(extra)
     return Predictor(model.predict, cfg.image_size, cfg.num_classes, cfg.translation_scale_norm, names,
@@ -389,7 +389,7 @@ def predict_frame(predictor, image_rgb, camera_matrix, score_threshold=None):
     Returns:
         (eval.evaluate.Detections in original-image pixels and radians, image scale).
     """
-    from efficientpose.preprocessing import camera_parameters, preprocess_image
+    from epose.core.preprocessing import camera_parameters, preprocess_image
     from eval.evaluate import interpret_outputs, select_detections
 
     image, scale = preprocess_image(image_rgb, image_size=predictor.image_size)
