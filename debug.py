@@ -3,10 +3,13 @@
 For each image: ``NNNN_loaded.png`` (as read) and ``NNNN_augmented.png``
 (after the colour and 6DoF augmentation of training), with each object's 3D
 bounding cube projected from its pose, optionally its 2D box, its class name
-and the positive anchors of its box.
+and the positive anchors of its box. The datasets and their arguments are
+those of ``train.py`` (``generators.registry``).
 
     python debug.py --out debug_images --num-images 8 --anchors linemod PATH --object-id 8
     python debug.py occlusion PATH --draw-2d-bboxes
+
+Exit codes: 0, or 2 for bad input (one message on stderr).
 """
 
 from __future__ import annotations
@@ -18,19 +21,22 @@ import sys
 import cv2
 import numpy as np
 
-CUBE_EDGES = ((0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7))
+from epose.core import geometry
+from epose.core.anchors import anchors_for_shape, assign_anchors
+from epose.core.drawing import draw_box, draw_label, draw_posed_cube
+from generators import registry
+
+EXIT_OK, EXIT_BAD_INPUT = 0, 2
+CUBE_COLOR, BOX_COLOR, ANCHOR_COLOR, LABEL_COLOR = (0, 255, 0), (0, 0, 255), (255, 255, 0), (255, 255, 255)
 
 
-def parse_args(argv):
-    parser = argparse.ArgumentParser(description="Draw loaded and augmented dataset images to PNG files.")
-    sub = parser.add_subparsers(dest="dataset_type", required=True, help="dataset type")
-    linemod = sub.add_parser("linemod", help="one Linemod object")
-    linemod.add_argument("linemod_path", nargs="?", default=None,
-                         help="Linemod_preprocessed root (default: the built-in synthetic dataset)")
-    linemod.add_argument("--object-id", type=int, default=8, help="Linemod object id (default 8, driller)")
-    occlusion = sub.add_parser("occlusion", help="the Occlusion objects of scene 02")
-    occlusion.add_argument("occlusion_path", help="Linemod_preprocessed root holding data/02 with merged_masks")
-    occlusion.add_argument("--one-class", action="store_true", help="all objects one class (ePose)")
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="debug.py",
+                                     description="Draw loaded and augmented dataset images to PNG files.")
+    subcommands = registry.add_dataset_subcommands(parser, "debug.py")
+    for name, subparser in subcommands.choices.items():
+        if registry.dataset_entry(name).one_class:  # debug.py takes --one-class after the dataset path
+            subparser.add_argument("--one-class", action="store_true", help="all objects one class (ePose)")
     parser.add_argument("--out", default="debug_images", help="output folder for the PNG files")
     parser.add_argument("--num-images", type=int, default=10, help="images to draw (default 10)")
     parser.add_argument("--phi", type=int, default=0, choices=range(7))
@@ -41,68 +47,51 @@ def parse_args(argv):
     parser.add_argument("--draw-2d-bboxes", action="store_true")
     parser.add_argument("--no-color-augmentation", action="store_true")
     parser.add_argument("--no-6dof-augmentation", action="store_true")
+    return parser
+
+
+def parse_args(argv) -> argparse.Namespace:
+    """The checked arguments; argparse exits with code 2 on a bad option."""
+    parser = build_parser()
     args = parser.parse_args(argv)
+    if args.dataset_type is None:
+        parser.error(f"choose a dataset: {registry.DATASET_USAGE}")
     if args.num_images < 1:
-        parser.error(f"--num-images must be >= 1, got {args.num_images}.")
+        parser.error(f"--num-images must be >= 1, got {args.num_images}")
+    registry.fill_defaults(args)
     return args
 
 
 def create_generator(args):
-    common = dict(
-        phi=args.phi,
-        shuffle=False,
-        seed=args.seed,
+    """The training split, in order, with the augmentation the flags leave on."""
+    return registry.create_generator(
+        args, "train", phi=args.phi, shuffle=False, seed=args.seed,
+        points=registry.dataset_entry(args.dataset_type).default_loss_points(args),
         use_color_augmentation=not args.no_color_augmentation,
-        use_6dof_augmentation=not args.no_6dof_augmentation,
-    )
-    if args.dataset_type == "linemod":
-        from generators.linemod import LinemodGenerator
-
-        return LinemodGenerator(args.linemod_path, args.object_id, train=True, **common)
-    from generators.occlusion import OcclusionGenerator
-
-    return OcclusionGenerator(args.occlusion_path, train=True, one_class=args.one_class,
-                              points="cube" if args.one_class else "mesh", **common)
-
-
-def draw_cube(image, corners_2d, color, thickness=2):
-    """Draws the 12 edges of a projected cube, (8, 2) pixels, on a BGR image."""
-    points = np.round(corners_2d).astype(np.int32)
-    for a, b in CUBE_EDGES:
-        cv2.line(image, tuple(int(v) for v in points[a]), tuple(int(v) for v in points[b]), color, thickness, cv2.LINE_AA)
-
-
-def draw_box(image, box, color, thickness=1):
-    x1, y1, x2, y2 = (int(round(v)) for v in box[:4])
-    cv2.rectangle(image, (x1, y1), (x2, y2), color, thickness)
+        use_6dof_augmentation=not args.no_6dof_augmentation)
 
 
 def draw(generator, image_rgb, annotations, camera_matrix, args):
     """The BGR drawing of one image and its annotations (original pixels)."""
-    from epose.core.anchors import anchors_for_shape, assign_anchors
-    from generators.augmentation import project_points
-
     canvas = cv2.cvtColor(image_rgb, cv2.COLOR_RGB2BGR)
     if args.anchors and len(annotations["bboxes"]):
         anchors, _ = anchors_for_shape(image_rgb.shape[:2])
-        positive = assign_anchors(anchors, annotations["bboxes"])["positive"]
-        for box in anchors[positive]:
-            draw_box(canvas, box, (255, 255, 0))
+        for box in anchors[assign_anchors(anchors, annotations["bboxes"])["positive"]]:
+            draw_box(canvas, box, ANCHOR_COLOR)
     cubes = generator.get_bbox_3d_dict()
     for k, label in enumerate(annotations["labels"]):
         label = int(label)
+        box = annotations["bboxes"][k]
         if args.draw_2d_bboxes:
-            draw_box(canvas, annotations["bboxes"][k], (0, 0, 255), 2)
+            draw_box(canvas, box, BOX_COLOR, 2)
         if not args.no_annotations:
             cube = cubes[label]
             if len(generator.class_object_ids[label]) > 1:  # a class-average cube: scale it to the instance
                 cube = cube * annotations["scales"][k]
-            corners = project_points(cube, annotations["rotations"][k, :3], annotations["translations"][k], camera_matrix)
-            draw_cube(canvas, corners, (0, 255, 0))
+            rotation = geometry.axis_angle_to_matrix(annotations["rotations"][k, :3])
+            draw_posed_cube(canvas, cube, rotation, annotations["translations"][k], camera_matrix, CUBE_COLOR)
         if args.draw_class_names:
-            x1, y1 = (int(v) for v in annotations["bboxes"][k, :2])
-            cv2.putText(canvas, generator.label_to_name(label), (x1, max(y1 - 5, 10)),
-                        cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+            draw_label(canvas, generator.label_to_name(label), (box[0], box[1] - 5), LABEL_COLOR)
     return canvas
 
 
@@ -113,25 +102,30 @@ def run(generator, args):
     for i in range(min(args.num_images, generator.size())):
         image = generator.load_image(i)
         annotations = generator.load_annotations(i)
-        mask = generator.load_mask(i)
         camera_matrix = generator.load_camera_matrix(i)
         rng = np.random.default_rng((args.seed, i))
         augmented, augmented_annotations = generator.random_transform_group_entry(
-            image.copy(), generator.load_annotations(i), mask, camera_matrix, rng
+            image.copy(), generator.load_annotations(i), generator.load_mask(i), camera_matrix, rng
         )
         for tag, img, ann in (("loaded", image, annotations), ("augmented", augmented, augmented_annotations)):
             path = os.path.join(args.out, f"{i:04d}_{tag}.png")
             if not cv2.imwrite(path, draw(generator, img, ann, camera_matrix, args)):
-                raise OSError(f"Cannot write {path}.")
+                raise OSError(f"cannot write {path} (is --out {args.out!r} a writable folder?)")
             written.append(path)
     print(f"Wrote {len(written)} images to {args.out}")
     return written
 
 
-def main(argv=None):
+def main(argv=None) -> int:
+    """Entry point of ``debug.py``; returns the exit code (0, or 2 for bad input)."""
     args = parse_args(sys.argv[1:] if argv is None else argv)
-    return run(create_generator(args), args)
+    try:
+        run(create_generator(args), args)
+    except (registry.DatasetError, OSError) as error:
+        print(f"debug.py: error: {error}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    return EXIT_OK
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

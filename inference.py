@@ -1,4 +1,4 @@
-"""6D object poses from images, a folder, a video or a webcam; see efficientpose/inference.py.
+"""6D object poses from images, a folder, a video or a webcam; see epose/apps/inference.py.
 
     python inference.py --weights phi0_linemod.h5 --phi 0 --num-classes 1 \\
         --input images/ --camera-file info.yml --output predictions/

@@ -26,7 +26,8 @@ from benchmarks.timing import time_calls  # noqa: E402
 from eval.aggregate import Thresholds, aggregate  # noqa: E402
 from eval.evaluate import _ClassAccumulator  # noqa: E402
 from eval.matching import match_detections  # noqa: E402
-from eval.metrics import add_s, add_s_brute_force, axis_angle_to_matrix, transform_points  # noqa: E402
+from epose.core.geometry import axis_angle_to_matrix, transform_points  # noqa: E402
+from eval.metrics import add_s, add_s_brute_force  # noqa: E402
 
 K = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
 

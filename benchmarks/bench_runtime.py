@@ -83,7 +83,8 @@ def _detector_export(detector, runtime, folder):
     """(image, camera) -> dict runner of the detector in ONNX Runtime or TFLite."""
     import tensorflow as tf
 
-    from epose.apps import export
+    from epose.apps.export_writers import write_onnx, write_tflite
+    from epose.apps.runtime import onnx_session, tflite_interpreter
 
     size = int(detector.inputs[0].shape[1])
     signature = [tf.TensorSpec((1, size, size, 3), tf.float32, name="image")]
@@ -93,23 +94,26 @@ def _detector_export(detector, runtime, folder):
 
     if runtime.startswith("onnxruntime"):
         path = os.path.join(folder, "detector.onnx")
-        export.write_onnx(serve, signature, path)
-        session = export.onnx_session(path, spin=runtime == "onnxruntime-spin")
+        write_onnx(serve, signature, path)
+        session = onnx_session(path, spin=runtime == "onnxruntime-spin")
         name = session.get_inputs()[0].name
         outputs = [o.name for o in session.get_outputs()]
         return lambda image, camera: dict(zip(outputs, session.run(outputs, {name: image})))
     path = os.path.join(folder, "detector.tflite")
-    export.write_tflite(detector, serve, signature, path)
-    runner = export.tflite_interpreter(path, os.cpu_count()).get_signature_runner("serve")
+    write_tflite(detector, serve, signature, path)
+    runner = tflite_interpreter(path, os.cpu_count()).get_signature_runner("serve")
     return lambda image, camera: runner(image=image)
 
 
 def pipeline(variant, runtime, folder, weights=None):
     """dict of callables: preprocess(rgb) -> (image, camera, scale), network, postprocess."""
     import efficientpose as ep
-    from epose.apps import export
+    from epose.apps.detection_filter import filter_detections
+    from epose.apps.export import export_model
+    from epose.apps.export_graph import filter_config_of
     from epose.apps.inference import detection_records
-    from eval.evaluate import interpret_outputs, select_detections
+    from epose.apps.runtime import ExportedModel
+    from eval.detections import interpret_outputs, select_detections
 
     kind = VARIANTS[variant]
     model = ep.build_efficientpose(0, 1, score_threshold=SCORE_THRESHOLD, **({} if kind == "detector" else kind))
@@ -117,7 +121,7 @@ def pipeline(variant, runtime, folder, weights=None):
         ep.load_weights(model, weights, skip_mismatch=True, verbose=False)
     size = model.config.image_size
     K = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
-    filter_config = export.filter_config_of(model.prediction)
+    filter_config = filter_config_of(model.prediction)
 
     def preprocess(rgb):
         image, scale = ep.preprocess_image(rgb, image_size=size)
@@ -129,8 +133,8 @@ def pipeline(variant, runtime, folder, weights=None):
                    else _detector_export(detector, runtime, folder))
 
         def postprocess(outputs, scale):
-            boxes, scores, labels = export.filter_detections(outputs["boxes"][0], outputs["classification"][0], [],
-                                                             **filter_config)
+            boxes, scores, labels = filter_detections(outputs["boxes"][0], outputs["classification"][0], [],
+                                                      **filter_config)
             keep = scores > SCORE_THRESHOLD
             return [{"class_id": int(c), "score": float(s), "box": (b / scale).tolist()}
                     for b, s, c in zip(boxes[keep], scores[keep], labels[keep])]
@@ -139,9 +143,9 @@ def pipeline(variant, runtime, folder, weights=None):
             network = _keras_network(model.prediction, True)
         else:
             fmt = "tflite" if runtime == "tflite" else "onnx"
-            path = export.export_model(model, fmt, os.path.join(folder, f"model.{fmt}"))
-            loaded = export.ExportedModel(path, num_threads=os.cpu_count() if fmt == "tflite" else None,
-                                          spin=runtime == "onnxruntime-spin")
+            path = export_model(model, fmt, os.path.join(folder, f"model.{fmt}"))
+            loaded = ExportedModel(path, num_threads=os.cpu_count() if fmt == "tflite" else None,
+                                   spin=runtime == "onnxruntime-spin")
             network = loaded.predict
 
         def postprocess(outputs, scale):

@@ -9,10 +9,10 @@ augmentation off: the step alone is timed) and measures, in the same process:
 * one training step (``train_on_batch``, traced once, graph mode),
 * one forward pass of the training model (inference mode, ``tf.function``),
 * ``keras.applications.EfficientNetB0(weights=None)`` at 512 px, batch 1,
-  inference mode: the B0 line of REFERENCE.md.
+  inference mode: the B0 line of docs/BASELINES.md.
 
 Reported: step ms, images/s, step / forward, step / B0 line and the peak RSS
-(``ru_maxrss``) of the process. REFERENCE.md has the original on this
+(``ru_maxrss``) of the process. docs/BASELINES.md has the original on this
 machine type: 600 ms a step at batch 1 (1.7 images/s, 7.7x the B0 line, peak
 RSS 2.8 GB) and 1605 ms at batch 4 (2.5 images/s, 20.6x, 5.4 GB). Goal: at
 least 1.2x the original's images/s, i.e. at most 7.7 / 1.2 = 6.4x the B0
@@ -30,7 +30,7 @@ import subprocess
 import sys
 import tempfile
 
-# The original EfficientPose on this machine type (REFERENCE.md): batch -> (B0 ratio, images/s, peak RSS GB).
+# The original EfficientPose on this machine type (docs/BASELINES.md): batch -> (B0 ratio, images/s, peak RSS GB).
 ORIGINAL = {1: (7.7, 1.7, 2.8), 4: (1605 / 78, 2.5, 5.4)}
 GOAL_SPEEDUP = 1.2
 

@@ -1,7 +1,9 @@
 """ePose for Keras 3: EfficientPose / ePose 6D object pose estimation.
 
 Public API:
-    build_efficientpose(phi, num_classes, ...) -> EfficientPose (.training, .prediction)
+    build_efficientpose(phi, num_classes, ...) -> EfficientPoseModel, a keras.Model
+        (training outputs; ``predict`` / ``predict_detections`` give detections;
+        ``.training`` and ``.prediction`` views)
     preprocess_image(image_rgb, phi) -> (network input, scale)
     camera_parameters(camera_matrix, scale, translation_scale_norm=1000.0) -> (6,)
     load_weights(model, path, skip_mismatch=False) -> LoadReport
@@ -12,13 +14,17 @@ import os as _os
 _os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 from epose.core.config import PHI_TABLE, ModelConfig  # noqa: E402
-from efficientpose.model import PREDICTION_OUTPUTS, EfficientPose, build_efficientpose, build_from_config  # noqa: E402
+from epose.core.outputs import PREDICTION_OUTPUTS, TRAINING_OUTPUTS  # noqa: E402
 from epose.core.preprocessing import camera_parameters, preprocess_image  # noqa: E402
+from efficientpose.model import EfficientPose, EfficientPoseModel, build_efficientpose, build_from_config  # noqa: E402
+from efficientpose.weights import load_weights  # noqa: E402
 
 __all__ = [
     "PHI_TABLE",
     "PREDICTION_OUTPUTS",
+    "TRAINING_OUTPUTS",
     "EfficientPose",
+    "EfficientPoseModel",
     "ModelConfig",
     "build_efficientpose",
     "build_from_config",
@@ -27,12 +33,3 @@ __all__ = [
     "preprocess_image",
 ]
 __version__ = "0.1.0"
-
-
-def __getattr__(name):
-    # load_weights pulls in h5py; import it on first use.
-    if name == "load_weights":
-        from efficientpose.weights import load_weights
-
-        return load_weights
-    raise AttributeError(f"module 'efficientpose' has no attribute {name!r}")

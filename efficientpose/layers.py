@@ -14,6 +14,7 @@ import tensorflow as tf
 from keras import ops
 
 from epose.core.anchors import AnchorParameters, anchors_for_shape
+from epose.core.outputs import INFERENCE_SCORE_THRESHOLD, MAX_DETECTIONS, NMS_THRESHOLD
 
 _PACKAGE = "efficientpose"
 
@@ -226,9 +227,9 @@ def filter_detections(
     boxes,
     classification,
     others,
-    score_threshold=0.01,
-    max_detections=100,
-    nms_threshold=0.5,
+    score_threshold=INFERENCE_SCORE_THRESHOLD,
+    max_detections=MAX_DETECTIONS,
+    nms_threshold=NMS_THRESHOLD,
     class_specific_filter=True,
     nms=True,
 ):
@@ -306,9 +307,9 @@ class FilterDetections(keras.layers.Layer):
 
     def __init__(
         self,
-        score_threshold=0.5,
-        max_detections=100,
-        nms_threshold=0.5,
+        score_threshold=INFERENCE_SCORE_THRESHOLD,
+        max_detections=MAX_DETECTIONS,
+        nms_threshold=NMS_THRESHOLD,
         class_specific_filter=True,
         nms=True,
         **kwargs,
@@ -366,7 +367,6 @@ class FilterDetections(keras.layers.Layer):
         }
 
 
-
 @keras.saving.register_keras_serializable(package=_PACKAGE)
 class BatchNormalization(keras.layers.BatchNormalization):
     """keras.layers.BatchNormalization whose training pass runs TensorFlow's fused kernel.
@@ -374,11 +374,10 @@ class BatchNormalization(keras.layers.BatchNormalization):
     Same weights, config and semantics (inference mode when ``training`` is
     false or the layer is not trainable, so ``freeze_bn`` works as in the
     original). In training, float32 NHWC maps use ``FusedBatchNormV3``,
-    whose forward and backward pass run about 1.7x faster on CPU than Keras
-    3's composed ops (a phi-0 training step about 18 % faster). Inference
-    keeps Keras' composed ops, which TensorFlow's graph optimizer fuses
-    better (about 5 % faster there), and masks, other ranks or axes and
-    float16 inputs keep Keras' code.
+    one kernel for the forward and one for the backward pass, where Keras 3
+    composes several ops. Inference keeps Keras' composed ops, which
+    TensorFlow's graph optimizer fuses itself, and masks, other ranks or
+    axes and float16 inputs keep Keras' code.
     """
 
     def call(self, inputs, training=None, mask=None):
@@ -404,10 +403,10 @@ class DepthwiseConv2D(keras.layers.DepthwiseConv2D):
     backend, for kernels larger than 3x3 (EfficientNet's 5x5 blocks), the
     gradient of the kernel is computed by ``depthwise_kernel_gradient``: a
     forward depthwise convolution of the input with the output gradient as
-    its filter, which is the same sum. oneDNN's kernel-gradient op is slow
-    for 5x5 kernels on CPU (measured 2-7x slower than this, per layer, at
-    B0's shapes) and fast for 3x3 ones, which keep it. Other cases (bias,
-    activation, depth multiplier, dilation, channels first) keep Keras' code.
+    its filter, which is the same sum. oneDNN's kernel-gradient op is slower
+    than that convolution for 5x5 kernels on CPU and not for 3x3 ones, which
+    keep it. Other cases (bias, activation, depth multiplier, dilation,
+    channels first) keep Keras' code.
     """
 
     def call(self, inputs):
@@ -479,11 +478,10 @@ def swish(x):
     """Swish (SiLU), ``x * sigmoid(x)``, whose gradient reuses the forward sigmoid.
 
     The same values as ``keras.activations.swish``. TensorFlow's own swish
-    recomputes the sigmoid in the backward pass to save memory; at phi 0 the
-    recomputed sigmoids and the longer gradient chain took about a sixth of
-    a CPU training step. Here the gradient is
-    ``dy * (s + y * (1 - s))`` with ``s = sigmoid(x)`` and ``y = x s`` kept
-    from the forward pass. Other backends use Keras' swish.
+    recomputes the sigmoid in the backward pass to save memory, at the cost
+    of time; here the gradient is ``dy * (s + y * (1 - s))`` with
+    ``s = sigmoid(x)`` and ``y = x s`` kept from the forward pass. Other
+    backends use Keras' swish.
 
     Args:
         x: tensor of any shape.

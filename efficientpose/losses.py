@@ -15,11 +15,16 @@ divided by the number of positive anchors in the batch (at least 1), the
 transformation loss is the mean over positive anchors (0 when there are none).
 Sample weights are therefore not meaningful for these losses.
 
-Target layouts (``y_true``) are fixed by the anchor-target contract
-(``generators.common``: ``transformation_layout()``); the transformation
-columns are named in one place, ``TransformationLoss._split``.
+Under a ``tf.distribute`` strategy each loss also divides by the number of
+replicas (``_per_replica``): Keras scales per-sample losses by 1 / replicas
+before the replicas' gradients are summed, but leaves a loss that returns a
+scalar as it is, so without the factor gradients and reported values would
+be ``replicas`` times too large. With one replica the factor is 1.
 
-Differences from the originals (see REFERENCE.md, "Known defects"):
+The columns of the transformation output and target are named in one place,
+``epose.core.outputs.transformation_target_layout``.
+
+Differences from the originals:
 
 * the points are never zero padded: ``model_points`` has one fixed number of
   points per class, chosen by the caller;
@@ -40,6 +45,8 @@ import keras
 import numpy as np
 import tensorflow as tf
 
+from epose.core.outputs import transformation_target_layout, transformation_target_width, transformation_width
+
 # Loss weights of the original training script, by output name.
 DEFAULT_LOSS_WEIGHTS = {"classification": 1.0, "regression": 1.0, "transformation": 0.02}
 
@@ -59,6 +66,12 @@ _SMALL_ANGLE_SQUARED = 1e-6
 def _anchor_state(y_true):
     """The anchor state (B, A) of a target: -1 ignore, 0 background, 1 positive."""
     return tf.round(y_true[..., -1])
+
+
+def _per_replica(value):
+    """A batch-scalar loss divided by the replicas of the current tf.distribute strategy."""
+    replicas = tf.distribute.get_strategy().num_replicas_in_sync
+    return value / tf.cast(replicas, value.dtype)
 
 
 def _safe_sqrt(x):
@@ -212,7 +225,7 @@ class FocalLoss(keras.losses.Loss):
         keep = tf.not_equal(state, _IGNORE)[..., None]
         total = tf.reduce_sum(tf.where(keep, per_class, tf.zeros_like(per_class)))
         positives = tf.reduce_sum(tf.cast(tf.equal(state, _POSITIVE), total.dtype))
-        return total / tf.maximum(positives, 1.0)
+        return _per_replica(total / tf.maximum(positives, 1.0))
 
     def get_config(self):
         config = super().get_config()
@@ -254,17 +267,12 @@ class SmoothL1Loss(keras.losses.Loss):
         positive = tf.equal(state, _POSITIVE)
         total = tf.reduce_sum(tf.where(positive[..., None], per_coord, tf.zeros_like(per_coord)))
         positives = tf.reduce_sum(tf.cast(positive, total.dtype))
-        return total / tf.maximum(positives, 1.0)
+        return _per_replica(total / tf.maximum(positives, 1.0))
 
     def get_config(self):
         config = super().get_config()
         config.update(sigma=self.sigma)
         return config
-
-
-def transformation_width(num_rotation_parameters=3, scale_subnet=False):
-    """Channels of the ``transformation`` output: rotation, [scale,] translation."""
-    return num_rotation_parameters + (3 if scale_subnet else 0) + 3
 
 
 @keras.saving.register_keras_serializable(package="efficientpose")
@@ -357,35 +365,34 @@ class TransformationLoss(keras.losses.Loss):
     @property
     def width(self):
         """Channels W of ``y_pred``."""
-        return transformation_width(self.num_rotation_parameters, self.scale_subnet)
+        return transformation_width(self.scale_subnet, self.num_rotation_parameters)
 
     def _split(self, tensor):
-        """Named slices of a (N, >= W) transformation: rotation (radians), scale, translation."""
-        r = self.num_rotation_parameters
-        parts = {"rotation": tensor[:, :r] * math.pi}
-        if self.scale_subnet:
-            parts["scale"] = tensor[:, r : r + 3]
-            parts["translation"] = tensor[:, r + 3 : r + 6]
-        else:
-            parts["scale"] = None
-            parts["translation"] = tensor[:, r : r + 3]
-        return parts
+        """Named slices of a (N, >= W) transformation: rotation (radians), scale (None without one), translation."""
+        layout = transformation_target_layout(self.scale_subnet, self.num_rotation_parameters)
+        return {
+            "rotation": tensor[:, layout["rotation"]] * math.pi,
+            "scale": tensor[:, layout["scale"]] if self.scale_subnet else None,
+            "translation": tensor[:, layout["translation"]],
+        }
 
     def call(self, y_true, y_pred):
         width = self.width
         if y_pred.shape[-1] is not None and y_pred.shape[-1] != width:
             raise ValueError(f"y_pred has {y_pred.shape[-1]} channels; this loss expects {width}.")
-        if y_true.shape[-1] is not None and y_true.shape[-1] != width + 3:
-            raise ValueError(f"y_true has {y_true.shape[-1]} channels; this loss expects {width + 3}.")
+        target_width = transformation_target_width(self.scale_subnet, self.num_rotation_parameters)
+        if y_true.shape[-1] is not None and y_true.shape[-1] != target_width:
+            raise ValueError(f"y_true has {y_true.shape[-1]} channels; this loss expects {target_width}.")
 
+        layout = transformation_target_layout(self.scale_subnet, self.num_rotation_parameters)
         positive = tf.where(tf.equal(_anchor_state(y_true), _POSITIVE))
         true = tf.gather_nd(y_true, positive)  # (N, W + 3)
         pred = tf.gather_nd(y_pred, positive)  # (N, W)
-        is_symmetric = tf.round(true[:, width]) > 0.5
-        class_ids = tf.cast(tf.round(true[:, width + 1]), tf.int32)
+        is_symmetric = tf.round(true[:, layout["is_symmetric"]][:, 0]) > 0.5
+        class_ids = tf.cast(tf.round(true[:, layout["class_id"]][:, 0]), tf.int32)
 
         prior = tf.gather(tf.constant(self.model_points, dtype=y_pred.dtype), class_ids)  # (N, P, 3)
-        t = self._split(true[:, :width])
+        t = self._split(true)
         p = self._split(pred)
         points_true = transform_points(prior, t["rotation"], t["translation"], t["scale"])
         points_pred = transform_points(prior, p["rotation"], p["translation"], p["scale"])
@@ -407,7 +414,7 @@ class TransformationLoss(keras.losses.Loss):
             total += tf.reduce_sum(extent)
 
         count = tf.cast(tf.shape(positive)[0], total.dtype)
-        return total / tf.maximum(count, 1.0)
+        return _per_replica(total / tf.maximum(count, 1.0))
 
     def get_config(self):
         config = super().get_config()
@@ -421,7 +428,8 @@ class TransformationLoss(keras.losses.Loss):
         return config
 
 
-def build_losses(model_points, scale_subnet=False, symmetric_loss="add_s", volume_weight=1.0, focal_gamma=2.0):
+def build_losses(model_points, scale_subnet=False, symmetric_loss="add_s", volume_weight=1.0,
+                 focal_gamma=ORIGINAL_FOCAL_GAMMA):
     """The ``loss`` dict for ``model.compile``, keyed by output name.
 
     Args:
@@ -429,8 +437,8 @@ def build_losses(model_points, scale_subnet=False, symmetric_loss="add_s", volum
         scale_subnet: bool. Whether the model has the scaling head.
         symmetric_loss: str. ``"add_s"`` or ``"add_s_volume"``.
         volume_weight: float. Extent-term weight of ``"add_s_volume"``.
-        focal_gamma: float. Focal exponent (``ORIGINAL_FOCAL_GAMMA`` = 1.5 to
-            match the original training).
+        focal_gamma: float. Focal exponent; the original trains with
+            ``ORIGINAL_FOCAL_GAMMA`` (1.5).
 
     Returns:
         dict: ``{"classification": FocalLoss, "regression": SmoothL1Loss,

@@ -16,16 +16,17 @@ Keras 3's own formats (``.weights.h5``, ``.keras``) are delegated to Keras.
 from __future__ import annotations
 
 import dataclasses
+import io
 import os
-import pathlib
-import tempfile
 from collections import OrderedDict
 
+import h5py
 import keras
 import numpy as np
 
 from efficientpose.heads import Head
-from epose.core.naming import keras_name, original_name
+from epose.core.files import write_atomically
+from epose.core.naming import original_name
 
 # Variable names that differ between tf.keras 2 and Keras 3.
 _ALIASES = {"depthwise_kernel": "kernel"}
@@ -65,11 +66,6 @@ class LoadReport:
         return "\n".join(lines)
 
 
-def _keras_model(model):
-    """The Keras model holding all layers of an EfficientPose object (or a model)."""
-    return getattr(model, "training", model)
-
-
 def _decode(values):
     return [v.decode("utf8") if isinstance(v, bytes) else str(v) for v in values]
 
@@ -92,8 +88,6 @@ def read_legacy_hdf5(path):
         OrderedDict original layer name -> list of (weight name, np.ndarray), or
         None when the file is HDF5 but not in the legacy layout.
     """
-    import h5py
-
     with h5py.File(path, "r") as f:
         root = f["model_weights"] if "model_weights" in f and "layer_names" not in f.attrs else f
         if "layer_names" not in root.attrs:
@@ -113,7 +107,7 @@ def _targets(model):
     Heads contribute one entry per sublayer under the key ``(head, sublayer)``.
     """
     targets = {}
-    for layer in _keras_model(model).layers:
+    for layer in model.layers:
         if isinstance(layer, Head):
             for sub_name, sub in layer.sublayers_by_name().items():
                 targets[(layer.name, sub_name)] = sub.weights
@@ -137,7 +131,8 @@ def load_weights(model, path, skip_mismatch=False, verbose=True) -> LoadReport:
     """Loads weights by layer name into an EfficientPose model.
 
     Args:
-        model: EfficientPose (from ``build_efficientpose``) or a keras.Model.
+        model: keras.Model: the model of ``build_efficientpose``, one of its
+            prediction views, or any model whose layers are named as the file's.
         path: legacy Keras HDF5 weights of the original EfficientPose, ePose,
             EfficientDet (xuannianz) or EfficientNet (ImageNet), this
             project's ``save_weights`` files, or Keras 3 ``.weights.h5`` / ``.keras``.
@@ -154,22 +149,17 @@ def load_weights(model, path, skip_mismatch=False, verbose=True) -> LoadReport:
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"Weights file {path!r} does not exist.")
-    keras_model = _keras_model(model)
-    if path.endswith(".keras"):
-        keras_model.load_weights(path, skip_mismatch=skip_mismatch)
-        report = LoadReport(path, loaded=[layer.name for layer in keras_model.layers if layer.weights])
-        return _finish(report, verbose)
-    if not _is_hdf5(path):
+    if not path.endswith(".keras") and not _is_hdf5(path):
         raise ValueError(
             f"Weights file {path!r} is not an HDF5 file; expected an original EfficientPose/ePose "
             "'.h5' weights file, a '.weights.h5' file or a '.keras' model."
         )
-    layers = read_legacy_hdf5(path)
+    layers = None if path.endswith(".keras") else read_legacy_hdf5(path)
     if layers is None:
-        keras_model.load_weights(path, skip_mismatch=skip_mismatch)
-        report = LoadReport(path, loaded=[layer.name for layer in keras_model.layers if layer.weights])
+        model.load_weights(path, skip_mismatch=skip_mismatch)
+        report = LoadReport(path, loaded=[layer.name for layer in model.layers if layer.weights])
         return _finish(report, verbose)
-    return _finish(_assign(keras_model, layers, path, skip_mismatch), verbose)
+    return _finish(_assign(model, layers, path, skip_mismatch), verbose)
 
 
 def _group_head_arrays(arrays):
@@ -257,49 +247,42 @@ def _weight_name(group, layer, variable, head=None):
 
 
 def save_weights(model, path):
-    """Writes weights in the original's legacy HDF5 layout, atomically.
+    """Writes weights in the original's legacy HDF5 layout, atomically (``write_atomically``).
 
     The file loads here with ``load_weights`` and, layer by layer, in the
-    original implementation (``load_weights(by_name=True)``). It is written
-    to a temporary file beside ``path`` and renamed, so a crash never leaves
-    a half-written file in place of a good one.
+    original implementation (``load_weights(by_name=True)``).
+
+    Args:
+        model: keras.Model (the model of ``build_efficientpose``).
+        path: the ``.h5`` file to write; its folder is created if missing.
+    Returns:
+        str: ``path``.
     """
-    import h5py
-
-    keras_model = _keras_model(model)
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        with h5py.File(tmp, "w") as f:
-            names = []
-            for layer in keras_model.layers:
-                group_name = original_name(layer.name)
-                names.append(group_name.encode("utf8"))
-                group = f.create_group(group_name)
-                entries = []
-                if isinstance(layer, Head):
-                    subs = list(layer.sublayers_by_name().values())
-                    for trainable in (True, False):
-                        for sub in subs:
-                            for v in (sub.trainable_weights if trainable else sub.non_trainable_weights):
-                                entries.append((_weight_name(group_name, sub, v, head=layer), v))
-                else:
-                    for v in layer.trainable_weights + layer.non_trainable_weights:
-                        entries.append((_weight_name(group_name, layer, v), v))
-                group.attrs["weight_names"] = [n.encode("utf8") for n, _ in entries]
-                for name, variable in entries:
-                    group.create_dataset(name, data=np.asarray(variable.numpy()))
-            f.attrs["layer_names"] = names
-            f.attrs["backend"] = b"tensorflow"
-            f.attrs["keras_version"] = keras.__version__.encode("utf8")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-    return str(path)
+    buffer = io.BytesIO()
+    with h5py.File(buffer, "w") as f:
+        names = []
+        for layer in model.layers:
+            group_name = original_name(layer.name)
+            names.append(group_name.encode("utf8"))
+            group = f.create_group(group_name)
+            entries = _weight_entries(group_name, layer)
+            group.attrs["weight_names"] = [n.encode("utf8") for n, _ in entries]
+            for name, variable in entries:
+                group.create_dataset(name, data=np.asarray(variable.numpy()))
+        f.attrs["layer_names"] = names
+        f.attrs["backend"] = b"tensorflow"
+        f.attrs["keras_version"] = keras.__version__.encode("utf8")
+    return str(write_atomically(path, buffer.getvalue()))
 
 
-__all__ = ["LoadReport", "WeightsMismatchError", "keras_name", "load_weights", "read_legacy_hdf5", "save_weights"]
+def _weight_entries(group_name, layer):
+    """(file weight name, variable) of one layer, trainable first; a head's sublayers in the original's order."""
+    if not isinstance(layer, Head):
+        return [(_weight_name(group_name, layer, v), v) for v in layer.trainable_weights + layer.non_trainable_weights]
+    subs = list(layer.sublayers_by_name().values())
+    return [(_weight_name(group_name, sub, v, head=layer), v)
+            for trainable in (True, False) for sub in subs
+            for v in (sub.trainable_weights if trainable else sub.non_trainable_weights)]
+
+
+__all__ = ["LoadReport", "WeightsMismatchError", "load_weights", "read_legacy_hdf5", "save_weights"]

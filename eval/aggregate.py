@@ -58,7 +58,7 @@ class Thresholds:
         return cls(**values)
 
 
-def _vector(values, name, dtype=np.float64):
+def _vector(values, dtype=np.float64):
     return np.asarray(values if values is not None else [], dtype=dtype).reshape(-1)
 
 
@@ -86,8 +86,8 @@ class ClassMatches:
     projection_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def __post_init__(self):
-        self.scores = _vector(self.scores, "scores")
-        self.true_positives = _vector(self.true_positives, "true_positives", bool)
+        self.scores = _vector(self.scores)
+        self.true_positives = _vector(self.true_positives, bool)
         if self.scores.shape != self.true_positives.shape:
             raise ValueError(
                 f"scores ({self.scores.shape[0]}) and true_positives ({self.true_positives.shape[0]}) "
@@ -95,7 +95,7 @@ class ClassMatches:
             )
         matched = int(self.true_positives.sum())
         for name in ("add", "add_s", "rotation_error", "translation_error", "projection_error"):
-            values = _vector(getattr(self, name), name)
+            values = _vector(getattr(self, name))
             if values.shape[0] != matched:
                 raise ValueError(
                     f"{name} must have one value per matched detection ({matched}), got {values.shape[0]}."
@@ -167,6 +167,71 @@ def _class_metrics(m: ClassMatches, diameter, symmetric, thr: Thresholds, grid):
 
 
 COUNT_KEYS = ("num_annotations", "num_detections", "num_matched")
+# Per-class entries that describe the class rather than measure it.
+CLASS_FACTS = ("name", "symmetric", "diameter")
+# Overall metrics that are NaN when no class has annotations.
+ACCURACY_KEYS = ("mAP", "ADD", "ADD-S", "ADD(-S)", "5cm_5deg", "2D_projection", "AUC_ADD-S", "AUC_ADD(-S)")
+
+
+def _per_class(class_matches, diameters, symmetric, thr, names, grid):
+    """({label: metrics}, {label: curves}, {label: annotations}) of the classes, sorted by label."""
+    per_class, class_curves, weights = {}, {}, {}
+    for label in sorted(class_matches):
+        matches = class_matches[label]
+        if not isinstance(matches, ClassMatches):
+            raise TypeError(f"class_matches[{label!r}] must be a ClassMatches, got {type(matches).__name__}.")
+        if label not in diameters or not diameters[label] > 0:
+            raise ValueError(
+                f"diameters must give a positive diameter for class {label!r}, got "
+                f"{diameters.get(label)!r}."
+            )
+        name = (names or {}).get(label, str(label))
+        if matches.num_annotations == 0:
+            per_class[label] = {"name": name, "num_annotations": 0,
+                                "num_detections": int(matches.scores.size), "num_matched": 0,
+                                "mAP": 0.0}
+            continue
+        metrics, curves = _class_metrics(matches, float(diameters[label]), bool(symmetric.get(label, False)), thr, grid)
+        per_class[label] = {"name": name, **metrics}
+        class_curves[label] = curves
+        weights[label] = matches.num_annotations
+    return per_class, class_curves, weights
+
+
+def _class_weights(weights, labels, average):
+    """(L,) weight of each class in the overall values: 1 ("class") or its annotations ("instance")."""
+    return np.array([1.0 if average == "class" else weights[label] for label in labels], dtype=np.float64)
+
+
+def _overall(per_class, weights, average):
+    """Counts summed over classes; metrics averaged over the classes with annotations."""
+    overall = {key: sum(int(c.get(key, 0)) for c in per_class.values()) for key in COUNT_KEYS}
+    labels = list(weights)
+    if not labels:
+        overall.update({key: math.nan for key in ACCURACY_KEYS})
+        return overall
+    w = _class_weights(weights, labels, average)
+    for key in (k for k in per_class[labels[0]] if k not in COUNT_KEYS and k not in CLASS_FACTS):
+        values = np.array([per_class[label][key] for label in labels])
+        finite = np.isfinite(values)
+        overall[key] = float(np.sum(values[finite] * w[finite]) / np.sum(w[finite])) if finite.any() else math.nan
+    return overall
+
+
+def _curves(class_curves, weights, average, grid):
+    """Accuracy curves per class and overall, with their threshold axes."""
+    labels = list(weights)
+    curves = {}
+    for kind, axis in (("ADD(-S)", "fraction"), ("ADD-S", "distance")):
+        entry = {"thresholds": grid[axis].tolist()}
+        if labels:
+            stacked = np.array([class_curves[label][kind] for label in labels])
+            w = _class_weights(weights, labels, average)
+            entry["overall"] = (w @ stacked / w.sum()).tolist()
+        for label in labels:
+            entry[label] = class_curves[label][kind]
+        curves[kind] = entry
+    return curves
 
 
 def aggregate(class_matches: Mapping[int, ClassMatches], diameters: Mapping[int, float],
@@ -203,51 +268,6 @@ def aggregate(class_matches: Mapping[int, ClassMatches], diameters: Mapping[int,
         "fraction": np.linspace(0.0, thr.diameter_fraction, thr.curve_points),
         "distance": np.linspace(0.0, thr.auc_max_distance, thr.curve_points),
     }
-    per_class, class_curves, weights = {}, {}, {}
-    for label in sorted(class_matches):
-        matches = class_matches[label]
-        if not isinstance(matches, ClassMatches):
-            raise TypeError(f"class_matches[{label!r}] must be a ClassMatches, got {type(matches).__name__}.")
-        if label not in diameters or not diameters[label] > 0:
-            raise ValueError(
-                f"diameters must give a positive diameter for class {label!r}, got "
-                f"{diameters.get(label)!r}."
-            )
-        name = (names or {}).get(label, str(label))
-        if matches.num_annotations == 0:
-            per_class[label] = {"name": name, "num_annotations": 0,
-                                "num_detections": int(matches.scores.size), "num_matched": 0,
-                                "mAP": 0.0}
-            continue
-        metrics, curves = _class_metrics(matches, float(diameters[label]), bool(symmetric.get(label, False)), thr, grid)
-        per_class[label] = {"name": name, **metrics}
-        class_curves[label] = curves
-        weights[label] = matches.num_annotations
-
-    overall = {key: sum(int(c.get(key, 0)) for c in per_class.values()) for key in COUNT_KEYS}
-    labels = list(weights)
-    metric_keys = [k for k in (per_class[labels[0]] if labels else {}) if k not in COUNT_KEYS
-                   and k not in ("name", "symmetric", "diameter")]
-    for key in metric_keys:
-        values = np.array([per_class[label][key] for label in labels])
-        w = np.array([weights[label] for label in labels], dtype=np.float64)
-        if average == "class":
-            w = np.ones_like(w)
-        finite = np.isfinite(values)
-        overall[key] = float(np.sum(values[finite] * w[finite]) / np.sum(w[finite])) if finite.any() else math.nan
-    if not labels:
-        for key in ("mAP", "ADD", "ADD-S", "ADD(-S)", "5cm_5deg", "2D_projection", "AUC_ADD-S", "AUC_ADD(-S)"):
-            overall[key] = math.nan
-
-    curves = {}
-    for kind, axis in (("ADD(-S)", "fraction"), ("ADD-S", "distance")):
-        entry = {"thresholds": grid[axis].tolist()}
-        if labels:
-            stacked = np.array([class_curves[label][kind] for label in labels])
-            w = np.array([1.0 if average == "class" else weights[label] for label in labels])
-            entry["overall"] = (w @ stacked / w.sum()).tolist()
-        for label in labels:
-            entry[label] = class_curves[label][kind]
-        curves[kind] = entry
-    return {"overall": overall, "per_class": per_class, "curves": curves,
-            "thresholds": asdict(thr), "average": average}
+    per_class, class_curves, weights = _per_class(class_matches, diameters, symmetric, thr, names, grid)
+    return {"overall": _overall(per_class, weights, average), "per_class": per_class,
+            "curves": _curves(class_curves, weights, average, grid), "thresholds": asdict(thr), "average": average}

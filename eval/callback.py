@@ -11,21 +11,19 @@ from __future__ import annotations
 import math
 
 import keras
+import tensorflow as tf
+from tensorflow.core.framework import summary_pb2
 
-from eval.evaluate import evaluate, format_summary
-
-# Overall entries that are counts, not metrics: logged as well (as floats).
-LOGGED_COUNTS = ("num_annotations", "num_detections", "num_matched")
+from eval.evaluate import evaluate
+from eval.report import format_summary
 
 
-def _write_scalar(tf, name, value, step):
+def _write_scalar(name, value, step):
     """A TensorBoard scalar, without the tensorboard package (tf.summary.scalar needs it).
 
     Writes the same event as tf.summary.scalar: a float32 tensor with the
     "scalars" plugin metadata.
     """
-    from tensorflow.core.framework import summary_pb2
-
     metadata = summary_pb2.SummaryMetadata(
         plugin_data=summary_pb2.SummaryMetadata.PluginData(plugin_name="scalars"),
         data_class=summary_pb2.DATA_CLASS_SCALAR,
@@ -46,16 +44,20 @@ class EvaluateCallback(keras.callbacks.Callback):
     absent (a monitoring callback then waits for the next evaluation).
 
     Args:
-        prediction_model: the inference model (not the training model): the
-            original's five outputs, optionally scalings, or a dict.
+        prediction_model: the model of ``efficientpose.build_efficientpose``
+            (evaluated through its ``prediction_view`` at the evaluation
+            score threshold), or a Keras prediction model (the original's
+            five outputs, optionally scalings, or a dict) whose own detection
+            filter then applies; see ``eval.evaluate.evaluate``.
         generator: evaluation dataset with the original generator methods.
         every: int >= 1. Evaluate after epochs every, 2 * every, ... (1-based).
         tensorboard_dir: folder for tf.summary scalars, one per metric, at
             step = epoch; None: no TensorBoard.
         prefix: str prepended to every log key (e.g. "val_"); "" by default.
         verbose: 0 silent, 1 prints the summary table after each evaluation.
-        **evaluate_kwargs: passed to ``evaluate`` (score_threshold,
-            iou_threshold, save_path, report_path, plot_path, max_images, ...).
+        **evaluate_kwargs: passed to ``evaluate`` (score_threshold, by
+            default ``EVALUATION_SCORE_THRESHOLD``; iou_threshold, save_path,
+            report_path, plot_path, max_images, ...).
     """
 
     def __init__(self, prediction_model, generator, every=1, tensorboard_dir=None, prefix="",
@@ -65,8 +67,9 @@ class EvaluateCallback(keras.callbacks.Callback):
             raise ValueError(f"every must be an int >= 1 (evaluate every k epochs), got {every!r}.")
         if prediction_model is None or not callable(prediction_model):
             raise ValueError(
-                "prediction_model must be the Keras inference model ([image, camera] -> boxes, "
-                f"scores, labels, rotations, translations[, scalings]), got {prediction_model!r}."
+                "prediction_model must be the model of efficientpose.build_efficientpose or a Keras "
+                "prediction model ([image, camera] -> boxes, scores, labels, rotations, "
+                f"translations[, scalings]), not the training model; got {prediction_model!r}."
             )
         self.prediction_model = prediction_model
         self.generator = generator
@@ -80,8 +83,6 @@ class EvaluateCallback(keras.callbacks.Callback):
 
     def _summary_writer(self):
         if self._writer is None and self.tensorboard_dir is not None:
-            import tensorflow as tf
-
             self._writer = tf.summary.create_file_writer(str(self.tensorboard_dir))
         return self._writer
 
@@ -103,12 +104,10 @@ class EvaluateCallback(keras.callbacks.Callback):
             logs.update(values)
         writer = self._summary_writer()
         if writer is not None:
-            import tensorflow as tf
-
             with writer.as_default():
                 for key, value in values.items():
                     if math.isfinite(value):
-                        _write_scalar(tf, key, value, epoch)
+                        _write_scalar(key, value, epoch)
             writer.flush()
         if self.verbose:
             print(f"\nEpoch {epoch + 1}: evaluation\n{format_summary(result)}")

@@ -52,7 +52,8 @@ from epose.core.datasets import (
     NEIGHBOUR_CLASSES,
     difficulty_levels,
 )
-from eval.evaluate import interpret_outputs
+from epose.core.outputs import EVALUATION_SCORE_THRESHOLD
+from eval.detections import filtered_model, interpret_outputs
 from generators.kitti import poses_to_objects, split_projection
 
 # === Tables ===
@@ -303,6 +304,31 @@ def _empty_like_predictions():
     return {"name": [], "location": np.zeros((0, 3)), "dimensions": np.zeros((0, 3)), "rotation_y": np.zeros(0), "score": np.zeros(0)}
 
 
+def _class_ap(overlaps, scores, flags, num_gt, min_overlap):
+    """AP|R40 (percent) of one class and difficulty over all images.
+
+    Args:
+        overlaps: per image, the (G, D) 3D IoU of ground truth and detections.
+        scores: per image, (D,) detection scores.
+        flags: per image, ``_image_flags``' (ground truth, detection) flags.
+        num_gt: int > 0. Ground-truth boxes that count.
+        min_overlap: float. Minimum 3D IoU of a true positive.
+    """
+    tp_scores = []
+    for overlap, score, (g, d) in zip(overlaps, scores, flags):
+        tp_scores += _match_image(overlap, score, g, d, min_overlap)["tp_scores"]
+    recalls, precisions = [], []
+    for threshold in recall_thresholds(tp_scores, num_gt):
+        tp = fp = 0
+        for overlap, score, (g, d) in zip(overlaps, scores, flags):
+            stats = _match_image(overlap, score, g, d, min_overlap, threshold)
+            tp += stats["tp"]
+            fp += stats["fp"]
+        recalls.append(tp / num_gt)
+        precisions.append(tp / (tp + fp) if tp + fp else 0.0)
+    return average_precision_r40(recalls, precisions)
+
+
 def evaluate_kitti(
     predictions,
     ground_truth,
@@ -365,19 +391,7 @@ def evaluate_kitti(
             if num_gt == 0:
                 ap[name][difficulty] = float("nan")
                 continue
-            tp_scores = []
-            for overlap, score, (g, d) in zip(overlaps, scores, flags):
-                tp_scores += _match_image(overlap, score, g, d, min_overlap)["tp_scores"]
-            recalls, precisions = [], []
-            for threshold in recall_thresholds(tp_scores, num_gt):
-                tp = fp = 0
-                for overlap, score, (g, d) in zip(overlaps, scores, flags):
-                    stats = _match_image(overlap, score, g, d, min_overlap, threshold)
-                    tp += stats["tp"]
-                    fp += stats["fp"]
-                recalls.append(tp / num_gt)
-                precisions.append(tp / (tp + fp) if tp + fp else 0.0)
-            ap[name][difficulty] = average_precision_r40(recalls, precisions)
+            ap[name][difficulty] = _class_ap(overlaps, scores, flags, num_gt, min_overlap)
     mean_ap = {}
     for difficulty in difficulties:
         values = [ap[name][difficulty] for name in classes if not np.isnan(ap[name][difficulty])]
@@ -390,7 +404,7 @@ def evaluate_kitti(
     }
 
 
-def evaluate_generator(prediction_model, generator, score_threshold=0.5, max_images=None):
+def evaluate_generator(prediction_model, generator, score_threshold=EVALUATION_SCORE_THRESHOLD, max_images=None):
     """KITTI 3D AP|R40 of a prediction model on a ``generators.kitti.KittiGenerator``.
 
     Each detection's size is its class prior times the predicted scale (the
@@ -400,6 +414,7 @@ def evaluate_generator(prediction_model, generator, score_threshold=0.5, max_ima
     Returns:
         dict as ``evaluate_kitti``.
     """
+    prediction_model = filtered_model(prediction_model, score_threshold)
     priors = np.asarray(generator.get_class_priors(), dtype=np.float64)
     count = generator.size() if max_images is None else min(int(max_images), generator.size())
     predictions, ground_truth = [], []

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from epose.core.geometry import box_iou, check_boxes
+
 MATCHING_STRATEGIES = ("original", "unassigned")
 
 
@@ -37,46 +39,6 @@ class ImageMatches:
         return self.gt_index >= 0
 
 
-def _as_boxes(boxes, name):
-    array = np.asarray(boxes, dtype=np.float64)
-    if array.ndim == 1 and array.size == 0:
-        array = array.reshape(0, 4)
-    if array.ndim != 2 or array.shape[1] < 4:
-        raise ValueError(
-            f"{name} must be an array of shape (N, 4) with x1, y1, x2, y2 in pixels, "
-            f"got an array of shape {array.shape}."
-        )
-    array = array[:, :4]
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name} must be finite, got NaN or infinite values.")
-    return array
-
-
-def box_iou(boxes_a, boxes_b, pixel_offset=1.0):
-    """Pairwise intersection over union of axis-aligned boxes.
-
-    Args:
-        boxes_a: (A, 4) boxes x1, y1, x2, y2 in pixels (extra columns ignored).
-        boxes_b: (B, 4) boxes likewise.
-        pixel_offset: float. Added to every width and height: 1 counts the
-            pixels of inclusive integer corners, as the original's
-            ``compute_overlap``; 0 gives the continuous IoU.
-    Returns:
-        (A, B) float64 IoU in [0, 1]; 0 where boxes do not overlap.
-    """
-    a = _as_boxes(boxes_a, "boxes_a")
-    b = _as_boxes(boxes_b, "boxes_b")
-    width = np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0]) + pixel_offset
-    height = np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1]) + pixel_offset
-    intersection = np.where((width > 0) & (height > 0), width * height, 0.0)
-    area_a = (a[:, 2] - a[:, 0] + pixel_offset) * (a[:, 3] - a[:, 1] + pixel_offset)
-    area_b = (b[:, 2] - b[:, 0] + pixel_offset) * (b[:, 3] - b[:, 1] + pixel_offset)
-    union = area_a[:, None] + area_b[None, :] - intersection
-    with np.errstate(divide="ignore", invalid="ignore"):
-        iou = np.where(intersection > 0, intersection / np.where(union > 0, union, 1.0), 0.0)
-    return iou
-
-
 def match_detections(detection_boxes, detection_scores, gt_boxes, iou_threshold=0.5,
                      strategy="original", pixel_offset=1.0):
     """Matches the detections of one image and one class to its annotations.
@@ -91,7 +53,8 @@ def match_detections(detection_boxes, detection_scores, gt_boxes, iou_threshold=
             annotation and is a false positive if that one is taken (the
             original EfficientPose); "unassigned": compared with the best
             annotation not yet taken (COCO style).
-        pixel_offset: see ``box_iou``.
+        pixel_offset: float added to box widths and heights, as in
+            ``epose.core.geometry.box_iou`` (1: the original's inclusive pixels).
     Returns:
         ImageMatches with (D,) arrays in the order the detections were given.
     """
@@ -99,14 +62,14 @@ def match_detections(detection_boxes, detection_scores, gt_boxes, iou_threshold=
         raise ValueError(f"strategy must be one of {MATCHING_STRATEGIES}, got {strategy!r}.")
     if not 0.0 <= float(iou_threshold) <= 1.0:
         raise ValueError(f"iou_threshold must be in [0, 1], got {iou_threshold!r}.")
-    det = _as_boxes(detection_boxes, "detection_boxes")
+    det = check_boxes(detection_boxes, "detection_boxes")
     scores = np.asarray(detection_scores, dtype=np.float64).reshape(-1)
     if scores.shape[0] != det.shape[0]:
         raise ValueError(
             f"detection_scores must have one score per detection box ({det.shape[0]}), "
             f"got {scores.shape[0]}."
         )
-    gt = _as_boxes(gt_boxes, "gt_boxes")
+    gt = check_boxes(gt_boxes, "gt_boxes")
     gt_index = np.full(det.shape[0], -1, dtype=np.int64)
     best_iou = np.zeros(det.shape[0])
     if det.shape[0] == 0 or gt.shape[0] == 0:

@@ -21,22 +21,18 @@ truth points are ``points`` themselves.
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 from pykdtree.kdtree import KDTree
 from scipy.spatial import cKDTree
 
-# Largest deviation of R @ R.T from the identity and of det(R) from 1 accepted
-# as a rotation (float32 matrices and 8-decimal dataset files pass).
-ROTATION_TOLERANCE = 1e-4
+from epose.core.geometry import check_rotations
 
 # Poses whose transformed points are processed at once in the batched errors
 # (bounds the temporary arrays to about CHUNK_POINTS x 3 float64 values).
 CHUNK_POINTS = 2_000_000
 
-# Leaf size of the ADD-S KD-trees (pykdtree). For queries a few mm off a
-# 5,000-point model surface, leaf sizes 16 to 64 measured within the machine's
-# noise of each other; 8 and 96 were slower.
+# Leaf size of the ADD-S KD-trees (pykdtree), tuned on queries a few mm off
+# model surfaces of a few thousand points (benchmarks/bench_metrics.py).
 KDTREE_LEAF_SIZE = 32
 
 
@@ -64,19 +60,7 @@ def _as_rotations(rotation, name):
             f"got an array of shape {array.shape}."
         )
     batched = array.ndim == 3
-    array = array.reshape(-1, 3, 3)
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name} must be finite, got NaN or infinite values.")
-    gram_error = np.abs(array @ np.swapaxes(array, 1, 2) - np.eye(3)).max(axis=(1, 2))
-    det = np.linalg.det(array)
-    bad = np.flatnonzero((gram_error > ROTATION_TOLERANCE) | (np.abs(det - 1.0) > ROTATION_TOLERANCE))
-    if bad.size:
-        k = bad[0]
-        raise ValueError(
-            f"{name} must hold rotation matrices (R @ R.T = I and det(R) = 1 within "
-            f"{ROTATION_TOLERANCE}); matrix {k} has det {det[k]:.6g} and max |R @ R.T - I| "
-            f"{gram_error[k]:.3g}. Convert axis-angle vectors with axis_angle_to_matrix()."
-        )
+    array = check_rotations(array, name).reshape(-1, 3, 3)
     return array, batched
 
 
@@ -134,26 +118,6 @@ def _chunks(count, num_points):
 # === The shared primitive ===
 
 
-def transform_points(points, R, t, scale=None):
-    """Points of the model frame seen with a pose, in the camera frame.
-
-    Args:
-        points: (P, 3) model points, in dataset units (mm for Linemod).
-        R: (3, 3) rotation matrix, or (M, 3, 3) for M poses.
-        t: (3,) translation in dataset units, or (M, 3).
-        scale: None, or (3,) / (M, 3) per-axis factors applied to the
-            points before the rotation.
-    Returns:
-        (P, 3) float64 points ``R @ (scale * x) + t``, or (M, P, 3).
-    """
-    pts = _as_points(points)
-    R_b, batched = _as_rotations(R, "R")
-    t_b = _as_vectors(t, "t", R_b.shape[0], batched)
-    s_b = _as_scales(scale, "scale", R_b.shape[0], batched)
-    out = _transform(pts, R_b, t_b, s_b)
-    return out if batched else out[0]
-
-
 def _linear(R, scale):
     """(M, 3, 3) matrices R @ diag(scale): the scale folded into the rotation."""
     return R if scale is None else R * scale[:, None, :]
@@ -163,10 +127,9 @@ def _apply(points, A, b):
     """(P, 3) points, (M, 3, 3) matrices, (M, 3) offsets -> (M, P, 3) ``A x + b``.
 
     One stacked product (M, 3, 3) @ (3, P), returned as a transposed view
-    (not C-contiguous). Faster here than one BLAS product (P, 3) @ (3, 3M),
-    and it leaves no BLAS threads spinning on the cores that the KD-tree
-    queries of ADD-S use next (measured: those queries ran 40% slower right
-    after such a product on 2 cores).
+    (not C-contiguous), rather than one BLAS product (P, 3) @ (3, 3M): it
+    leaves no BLAS threads spinning on the cores that the KD-tree queries of
+    ADD-S use next.
     """
     out = A @ points.T
     out += b[:, :, None]
@@ -181,52 +144,6 @@ def _transform(points, R, t, scale):
 def _row_norms(vectors):
     """(..., 3) -> (...) Euclidean norms."""
     return np.sqrt(np.einsum("...i,...i->...", vectors, vectors))
-
-
-# === Axis-angle helpers ===
-
-
-def axis_angle_to_matrix(axis_angle):
-    """Rotation matrices from axis-angle (Rodrigues) vectors.
-
-    Args:
-        axis_angle: (3,) or (M, 3) vectors in radians (direction = axis,
-            norm = angle). The original network outputs axis-angle / pi:
-            multiply those by pi first.
-    Returns:
-        (3, 3) or (M, 3, 3) float64 rotation matrices.
-    """
-    vectors = np.asarray(axis_angle, dtype=np.float64)
-    if vectors.shape[-1:] != (3,) or vectors.ndim not in (1, 2):
-        raise ValueError(
-            f"axis_angle must have shape (3,) or (M, 3), got an array of shape {vectors.shape}."
-        )
-    if not np.all(np.isfinite(vectors)):
-        raise ValueError("axis_angle must be finite, got NaN or infinite values.")
-    batch = vectors.reshape(-1, 3)
-    angle = np.linalg.norm(batch, axis=1)
-    safe = np.where(angle > 0, angle, 1.0)
-    axis = batch / safe[:, None]
-    kx, ky, kz = axis.T
-    zero = np.zeros_like(kx)
-    K = np.stack([zero, -kz, ky, kz, zero, -kx, -ky, kx, zero], axis=1).reshape(-1, 3, 3)
-    sin = np.sin(angle)[:, None, None]
-    cos = np.cos(angle)[:, None, None]
-    R = np.eye(3) + sin * K + (1.0 - cos) * (K @ K)
-    return R if vectors.ndim == 2 else R[0]
-
-
-def matrix_to_axis_angle(R):
-    """Axis-angle vectors (radians) of rotation matrices, via cv2.Rodrigues.
-
-    Args:
-        R: (3, 3) or (M, 3, 3) rotation matrices.
-    Returns:
-        (3,) or (M, 3) float64 axis-angle vectors, angles in [0, pi].
-    """
-    R_b, batched = _as_rotations(R, "R")
-    out = np.stack([cv2.Rodrigues(m)[0].reshape(3) for m in R_b])
-    return out if batched else out[0]
 
 
 # === Pose errors ===
@@ -414,25 +331,3 @@ def projection_error_2d(R_pred, t_pred, R_gt, t_gt, points, camera_matrix, scale
             pixels[side] = homogeneous[..., :2] / homogeneous[..., 2:3]
         out[part] = _row_norms(pixels["pred"] - pixels["gt"]).mean(axis=1)
     return _result(out, batched)
-
-
-def project_points(points_camera, camera_matrix):
-    """Pinhole projection of camera-frame points.
-
-    Args:
-        points_camera: (P, 3) points in the camera frame (Z > 0 in front).
-        camera_matrix: (3, 3) intrinsics K in pixels.
-    Returns:
-        (P, 2) float64 pixel coordinates (u, v).
-    """
-    pts = _as_points(points_camera, "points_camera")
-    K = np.asarray(camera_matrix, dtype=np.float64)
-    if K.shape != (3, 3):
-        raise ValueError(f"camera_matrix must have shape (3, 3), got {K.shape}.")
-    return _project(pts[None], K[None])[0]
-
-
-def _project(points, K):
-    """(M, P, 3) camera-frame points, (M, 3, 3) K -> (M, P, 2) pixels."""
-    homogeneous = np.einsum("mij,mpj->mpi", K, points)
-    return homogeneous[..., :2] / homogeneous[..., 2:3]

@@ -26,35 +26,10 @@ import math
 import cv2
 import numpy as np
 
+from epose.core.geometry import axis_angle_to_matrix, bbox_from_mask, matrix_to_axis_angle
+
 
 # === Geometry helpers ===
-
-def bbox_from_mask(mask, value=None):
-    """2D box of the pixels of ``mask`` equal to ``value`` (any non-zero when None).
-
-    Args:
-        mask: (H, W) integer mask.
-        value: int or None.
-    Returns:
-        (4,) float64 (x1, y1, x2, y2) pixel indices (inclusive), or None when
-        no pixel matches.
-    """
-    hits = (mask != 0) if value is None else (mask == value)
-    rows = np.flatnonzero(hits.any(axis=1))
-    if rows.size == 0:
-        return None
-    cols = np.flatnonzero(hits.any(axis=0))
-    return np.array([cols[0], rows[0], cols[-1], rows[-1]], dtype=np.float64)
-
-
-def project_points(points, rotation_vector, translation, camera_matrix):
-    """Projects (N, 3) model points (mm) with an axis-angle pose to (N, 2) pixels."""
-    R, _ = cv2.Rodrigues(np.asarray(rotation_vector, dtype=np.float64).reshape(3, 1))
-    cam = np.asarray(points, dtype=np.float64) @ R.T + np.asarray(translation, dtype=np.float64)
-    K = np.asarray(camera_matrix, dtype=np.float64)
-    uv = cam @ K.T
-    return uv[:, :2] / uv[:, 2:3]
-
 
 def rotation_about_z(angle_degrees):
     """(3, 3) rotation matrix about the camera z axis by ``angle_degrees``."""
@@ -86,7 +61,7 @@ def rotation_between(a, b):
     if sine < 1e-12:
         return np.eye(3)
     angle = math.atan2(sine, float(a @ b))
-    return cv2.Rodrigues(axis / sine * angle)[0]
+    return axis_angle_to_matrix(axis / sine * angle)
 
 
 def zoom_pose(R, t, camera_matrix, scale):
@@ -163,15 +138,13 @@ def augment_6dof(image, mask, rotations, translations, mask_values, camera_matri
         box = bbox_from_mask(cv2.warpAffine(own, warp, (width, height), flags=cv2.INTER_LINEAR) >= 128)
         if box is None:
             continue
-        R, _ = cv2.Rodrigues(np.asarray(rotations[i], dtype=np.float64).reshape(3, 1))
-        R = R_z @ R
+        R = R_z @ axis_angle_to_matrix(rotations[i])
         t = R_z @ np.asarray(translations[i], dtype=np.float64)
         if view_correction:
             R, t = zoom_pose(R, t, K, scale)
         else:  # the original: the depth alone shrinks
             t[2] /= scale
-        rotation_vector, _ = cv2.Rodrigues(R)
-        out["rotations"][i] = rotation_vector.ravel()
+        out["rotations"][i] = matrix_to_axis_angle(R)
         out["translations"][i] = t
         out["bboxes"][i] = box
         centre = K @ t

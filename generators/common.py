@@ -8,24 +8,16 @@
   normalization, longer side resized to S, zero padding bottom/right).
 * ``camera``: (B, 6) float32 ``[fx, fy, cx, cy, translation_scale_norm, scale]``.
 * ``targets``: dict of float32 arrays over the A anchors of the input
-  (A = 49104 at S = 512), in the original's layout:
-
-  - ``"classification"`` (B, A, C + 1): one-hot class, then the anchor state.
-  - ``"regression"`` (B, A, 4 + 1): box deltas (ty, tx, th, tw), then the state.
-  - ``"transformation"`` (B, A, W): ``rotation`` (3, axis-angle / pi),
-    ``scale`` (3, only with ``scale_targets=True``: instance size / class
-    prior size per axis, so that target points = prior points * scale),
-    ``translation`` (3, tx, ty, tz, dataset units (mm), camera frame),
-    ``is_symmetric`` (1), ``class_id`` (1), anchor state (1).
-    W = 9, or 12 with scale targets; ``transformation_layout()`` names the
-    columns.
-
-  The anchor state is -1 (ignore), 0 (background) or 1 (foreground): an
-  anchor is foreground at IoU >= 0.5 with a box (and the best anchor of each
-  box always is), ignored between 0.4 and 0.5, and ignored when its centre
-  lies outside the network input (as the original; with
-  ``ignore_padding_anchors=True`` also outside the resized image, i.e. over
-  the padding).
+  (A = 49104 at S = 512), ``classification``, ``regression`` and
+  ``transformation`` (``generators.targets``). The ``transformation`` rows
+  hold ``rotation`` (3, axis-angle / pi), ``scale`` (3, only with
+  ``scale_targets=True``: instance size / class prior size per axis, so that
+  target points = prior points * scale), ``translation`` (3, tx, ty, tz,
+  dataset units (mm), camera frame), ``is_symmetric``, ``class_id`` and the
+  anchor state: W = 9, or 12 with scale targets
+  (``epose.core.outputs.transformation_target_layout`` names the columns).
+  Anchors centred outside the network input are ignored (as the original;
+  with ``ignore_padding_anchors=True`` also those over the zero padding).
 
 A dataset subclasses ``Generator`` and overrides only its loading hooks:
 ``size``, ``load_image``, ``load_mask``, ``load_annotations``,
@@ -50,29 +42,23 @@ instance cube size, mm, and ``scales`` (N, 3) = sizes / class prior size.
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import math
 import warnings
 
-import cv2
 import numpy as np
 
-from epose.core.anchors import (
-    DEFAULT_ANCHOR_PARAMETERS,
-    anchors_for_shape,
-    assign_anchors,
-    bbox_transform,
-)
+from epose.core.anchors import DEFAULT_ANCHOR_PARAMETERS, anchors_for_shape
+from epose.core.geometry import matrix_to_axis_angle
+from epose.core.meshes import ModelInfo, sample_points
+from epose.core.outputs import NUM_ROTATION_PARAMETERS, transformation_target_width
 from epose.core.preprocessing import camera_parameters, input_size_for_phi
 from epose.core.preprocessing import preprocess_image as _preprocess_image
 from generators import augmentation
-from epose.core.models3d import ModelInfo, cube_corners, sample_points
+from generators.targets import anchor_targets, transformation_targets
 
 POINT_SOURCES = ("mesh", "cube")
 ANNOTATION_KEYS = ("labels", "bboxes", "rotations", "translations", "translations_x_y_2D")
-NUM_ROTATION_PARAMETERS = 3
-NUM_TRANSLATION_PARAMETERS = 3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,48 +100,6 @@ def select_instances(annotations, keep):
     """The annotations of the instances where ``keep`` (N,) bool is True."""
     keep = np.asarray(keep, dtype=bool)
     return {key: np.asarray(value)[keep] for key, value in annotations.items()}
-
-
-def anchor_targets(anchors, annotations_group, num_classes, transformation_width, valid_extents,
-                   negative_overlap=0.4, positive_overlap=0.5):
-    """Anchor targets of a batch (numpy).
-
-    Args:
-        anchors: (A, 4) boxes x1 y1 x2 y2, network-input pixels.
-        annotations_group: list of B annotation dicts with ``bboxes`` (N, 4)
-            in network-input pixels, ``labels`` (N,) and
-            ``transformation_targets`` (N, W - 1).
-        num_classes: int C.
-        transformation_width: int W (including the anchor state).
-        valid_extents: list of B (height, width): anchors whose centre lies
-            at or beyond it are ignored.
-    Returns:
-        dict of float32 ``classification`` (B, A, C + 1), ``regression``
-        (B, A, 5), ``transformation`` (B, A, W).
-    """
-    batch, count = len(annotations_group), anchors.shape[0]
-    classification = np.zeros((batch, count, num_classes + 1), dtype=np.float32)
-    regression = np.zeros((batch, count, 4 + 1), dtype=np.float32)
-    transformation = np.zeros((batch, count, transformation_width), dtype=np.float32)
-    centres = np.stack([(anchors[:, 0] + anchors[:, 2]) / 2, (anchors[:, 1] + anchors[:, 3]) / 2], axis=1)
-    for b, annotations in enumerate(annotations_group):
-        boxes = annotations["bboxes"]
-        state = np.zeros((count,), dtype=np.float32)
-        if boxes.shape[0]:
-            match = assign_anchors(anchors, boxes, negative_overlap, positive_overlap)
-            positive, argmax = match["positive"], match["argmax"]
-            state[match["ignore"]] = -1
-            state[positive] = 1
-            labels = annotations["labels"].astype(np.int64)
-            classification[b, positive, labels[argmax[positive]]] = 1
-            regression[b, :, :4] = bbox_transform(anchors, boxes[argmax])
-            transformation[b, :, :-1] = annotations["transformation_targets"][argmax]
-        height, width = valid_extents[b]
-        state[(centres[:, 0] >= width) | (centres[:, 1] >= height)] = -1
-        classification[b, :, -1] = state
-        regression[b, :, -1] = state
-        transformation[b, :, -1] = state
-    return {"classification": classification, "regression": regression, "transformation": transformation}
 
 
 class Generator:
@@ -254,19 +198,14 @@ class Generator:
         self.loss_model_from = None if loss_model_from is None else int(loss_model_from)
         self.scale_targets = bool(scale_targets)
         self.ignore_padding_anchors = bool(ignore_padding_anchors)
-        self.rotation_representation = "axis_angle"
-        self.rotation_parameter = NUM_ROTATION_PARAMETERS
-        self.translation_parameter = NUM_TRANSLATION_PARAMETERS
         if not hasattr(self, "symmetric_object_ids"):
             self.symmetric_object_ids = frozenset()
-        self.name_to_class = {name: label for label, name in self.class_to_name.items()}
 
         # === Anchors ===
         self.anchor_parameters = DEFAULT_ANCHOR_PARAMETERS
         self.anchors, self.translation_anchors = anchors_for_shape(
             (self.image_size, self.image_size), anchor_params=self.anchor_parameters
         )
-        self.num_anchors = self.anchor_parameters.num_anchors  # per location, as the original
 
         # === Classes: priors, loss points, evaluation models ===
         self._build_class_tables()
@@ -318,9 +257,6 @@ class Generator:
                 loss_points.append(sample_points(prior_mesh, self.num_points))
         self.class_priors = np.asarray(priors, dtype=np.float64)
         self.all_3d_model_points_array_for_loss = np.stack(loss_points).astype(np.float32)
-        self.name_to_model_3d_points = {self.class_to_name[k]: v for k, v in self.class_to_model_3d_points.items()}
-        self.name_to_model_3d_bboxes = {self.class_to_name[k]: v for k, v in self.class_to_model_3d_bboxes.items()}
-        self.name_to_model_3d_diameters = {self.class_to_name[k]: v for k, v in self.class_to_model_3d_diameters.items()}
         self.object_ids_to_class_labels = {
             object_id: label for label, ids in self.class_object_ids.items() for object_id in ids
         }
@@ -348,8 +284,7 @@ class Generator:
         object_ids = np.asarray(object_ids, dtype=np.int64)
         labels = np.array([self.object_ids_to_class_labels[i] for i in object_ids], dtype=np.int64)
         rotations = np.zeros((num, NUM_ROTATION_PARAMETERS + 2))
-        for n in range(num):
-            rotations[n, :3] = cv2.Rodrigues(np.asarray(rotation_matrices[n], dtype=np.float64))[0].ravel()
+        rotations[:, :3] = matrix_to_axis_angle(np.asarray(rotation_matrices, dtype=np.float64).reshape(num, 3, 3))
         rotations[:, 3] = [float(i in self.symmetric_object_ids) for i in object_ids]
         rotations[:, 4] = labels
         translations = np.asarray(translations, dtype=np.float64).reshape(num, 3)
@@ -537,11 +472,7 @@ class Generator:
         annotations = dict(annotations)
         annotations["bboxes"] = annotations["bboxes"] * scale
         annotations["translations_x_y_2D"] = annotations["translations_x_y_2D"] * scale
-        parts = [annotations["rotations"][:, :3] / math.pi]
-        if self.scale_targets:
-            parts.append(annotations["scales"])
-        parts += [annotations["translations"], annotations["rotations"][:, 3:5]]
-        annotations["transformation_targets"] = np.concatenate(parts, axis=1)
+        annotations["transformation_targets"] = transformation_targets(annotations, self.scale_targets)
         annotations["camera_parameters"] = self.get_camera_parameter_input(
             camera_matrix, scale, self.translation_scale_norm
         )
@@ -569,19 +500,7 @@ class Generator:
     @property
     def transformation_width(self):
         """W: columns of the ``transformation`` target, anchor state included."""
-        return NUM_ROTATION_PARAMETERS + (3 if self.scale_targets else 0) + NUM_TRANSLATION_PARAMETERS + 3
-
-    def transformation_layout(self):
-        """Column slices of the ``transformation`` target by name."""
-        layout, start = {}, 0
-        names = ["rotation"] + (["scale"] if self.scale_targets else []) + ["translation"]
-        for name in names:
-            layout[name] = slice(start, start + 3)
-            start += 3
-        for name in ("is_symmetric", "class_id", "anchor_state"):
-            layout[name] = slice(start, start + 1)
-            start += 1
-        return layout
+        return transformation_target_width(self.scale_targets)
 
     # === The original's public API ===
     def preprocess_image(self, image):
@@ -603,30 +522,20 @@ class Generator:
         """(C, 3) float64 prior cube size per class, mm (scale targets divide by it)."""
         return self.class_priors
 
-    def get_models_3d_points_dict(self, class_idx_as_key=True):
-        """label (or name) -> (N, 3) float32 model points for evaluation, mm.
+    def get_models_3d_points_dict(self):
+        """label -> (N, 3) float32 model points for evaluation, mm.
 
         The object's mesh; for a class made of several objects, its average cube.
         """
-        return self.class_to_model_3d_points if class_idx_as_key else self.name_to_model_3d_points
+        return self.class_to_model_3d_points
 
-    def get_objects_diameter_dict(self, class_idx_as_key=True):
-        """label (or name) -> model diameter, mm (class average for joined classes)."""
-        return self.class_to_model_3d_diameters if class_idx_as_key else self.name_to_model_3d_diameters
+    def get_objects_diameter_dict(self):
+        """label -> model diameter, mm (class average for joined classes)."""
+        return self.class_to_model_3d_diameters
 
-    def get_bbox_3d_dict(self, class_idx_as_key=True):
-        """label (or name) -> (8, 3) bounding cube corners, mm."""
-        return self.class_to_model_3d_bboxes if class_idx_as_key else self.name_to_model_3d_bboxes
-
-    def get_anchors(self):
-        """(A, 4) float32 anchor boxes x1 y1 x2 y2 of the network input, pixels."""
-        return self.anchors
-
-    def get_num_rotation_parameters(self):
-        return self.rotation_parameter
-
-    def get_num_translation_parameters(self):
-        return self.translation_parameter
+    def get_bbox_3d_dict(self):
+        """label -> (8, 3) bounding cube corners, mm, in ``geometry.CUBE_SIGNS`` order."""
+        return self.class_to_model_3d_bboxes
 
     def is_symmetric_object(self, name_or_object_id):
         """Whether an object (dataset id or name) is symmetric."""
@@ -638,30 +547,8 @@ class Generator:
     def has_label(self, label):
         return label in self.class_to_name
 
-    def has_name(self, name):
-        return name in self.name_to_class
-
-    def name_to_label(self, name):
-        return self.name_to_class[name]
-
     def label_to_name(self, label):
         return self.class_to_name[label]
-
-    def image_aspect_ratio(self, image_index):
-        height, width = self.load_image(image_index).shape[:2]
-        return width / height
-
-    @staticmethod
-    def axis_angle_to_rotation_mat(rotation_vector):
-        return cv2.Rodrigues(np.asarray(rotation_vector, dtype=np.float64).reshape(3, 1))[0]
-
-    @staticmethod
-    def rotation_mat_to_axis_angle(rotation_matrix):
-        return cv2.Rodrigues(np.asarray(rotation_matrix, dtype=np.float64).reshape(3, 3))[0].ravel()
-
-    @staticmethod
-    def project_points_3D_to_2D(points_3D, rotation_vector, translation_vector, camera_matrix):
-        return augmentation.project_points(points_3D, rotation_vector, translation_vector, camera_matrix)
 
     # === Loading hooks (datasets override these) ===
     def size(self):
@@ -683,7 +570,3 @@ class Generator:
         """(3, 3) float64 intrinsics, pixels."""
         raise NotImplementedError(f"{type(self).__name__} must implement load_camera_matrix().")
 
-
-def copy_annotations(annotations):
-    """A deep copy of an annotation dict."""
-    return copy.deepcopy(annotations)

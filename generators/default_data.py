@@ -15,7 +15,7 @@ from generators import synthetic
 
 ENV_VAR = "EFFICIENTPOSE_DATA_DIR"
 # 8 objects x 200 images at 640x480 (160 train, 40 test per object, as many training images
-# as a real Linemod object has): about 1600 images, two to three minutes on two CPU cores.
+# as a real Linemod object has).
 DEFAULT_SPEC = synthetic.DatasetSpec(scene="linemod", num_images=200, seed=0)
 FOLDER_NAME = f"synthetic_linemod_v{synthetic.FORMAT_VERSION}"
 

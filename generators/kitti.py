@@ -21,7 +21,7 @@ The pose annotations put the object frame at the cube centre, with KITTI's
 axes: x along the length, y along the height (down), z along the width, so
 the rotation is ``rotation_y(rotation_y)`` and the sizes along the object
 axes are (l, h, w); the cube corners follow the KITTI devkit's order
-(``epose.core.geometry.KITTI_CORNER_SIGNS``). The centre is the location
+(``geometry.cube_corners(order="kitti")``). The centre is the location
 moved up by h / 2 (y - h/2) and then into camera 2's own frame: ``P2 = K [I |
 b]`` with ``b = K^-1 P2[:, 3]`` (about 6 cm along x), so that projecting with
 K alone (the network's camera input) equals projecting with P2.
@@ -33,11 +33,12 @@ from __future__ import annotations
 import dataclasses
 import pathlib
 
+import cv2
 import numpy as np
 
 from epose.core.datasets import DIFFICULTIES, difficulty_levels
 from epose.core import geometry
-from generators.nuscenes import DrivingGenerator, annotation_priors
+from generators.driving import DrivingGenerator, annotation_priors
 
 # === Dataset facts as data ===
 
@@ -51,8 +52,6 @@ SPLIT_FOLDERS = {"training": "training", "testing": "testing"}
 IMAGE_SUFFIX = ".png"
 # No KITTI class is treated as symmetric.
 SYMMETRIC_CLASSES = ()
-# Default translation_scale_norm, metres (multiplied by units_per_metre).
-DEFAULT_TRANSLATION_SCALE_NORM_M = 10.0
 DROP_RULES = ("dontcare", "class", "difficulty", "behind_camera")
 
 
@@ -418,8 +417,6 @@ def image_size_of(path):
         header = handle.read(24)
     if header[:8] == b"\x89PNG\r\n\x1a\n" and header[12:16] == b"IHDR":
         return int.from_bytes(header[16:20], "big"), int.from_bytes(header[20:24], "big")
-    import cv2
-
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if image is None:
         raise OSError(f"Cannot read the image {path}.")
@@ -483,6 +480,5 @@ class KittiGenerator(DrivingGenerator):
         self._camera_matrices = [image.camera_matrix for image in self.images]
         self._init_driving(
             class_names=tuple(classes), size_priors=size_priors, symmetric_classes=tuple(symmetric_classes),
-            units_per_metre=units_per_metre, translation_scale_norm=translation_scale_norm,
-            default_norm_m=DEFAULT_TRANSLATION_SCALE_NORM_M, **kwargs,
+            units_per_metre=units_per_metre, translation_scale_norm=translation_scale_norm, **kwargs,
         )

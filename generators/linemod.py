@@ -36,8 +36,9 @@ import cv2
 import numpy as np
 
 from epose.core import datasets
+from epose.core.geometry import bbox_from_mask
+from epose.core.meshes import read_models_info, read_ply_vertices, read_yaml
 from generators.common import Generator, ObjectModel
-from epose.core.models3d import read_models_info, read_ply_vertices, read_yaml
 
 SPLIT_FILES = {True: "train.txt", False: "test.txt"}
 
@@ -109,6 +110,9 @@ class LinemodFormatGenerator(Generator):
     requires_instance = True  # skip images where no selected object is annotated
 
     def __init__(self, dataset_path, scene_id, object_ids, train=True, image_extension=".png", **kwargs):
+        if dataset_path is None:
+            raise ValueError("dataset_path must be the folder of a Linemod_preprocessed dataset, got None "
+                             "(generators.default_data.default_linemod_path() gives the built-in one).")
         self.dataset_path = os.fspath(dataset_path)
         self.data_path = os.path.join(self.dataset_path, "data")
         self.model_path = os.path.join(self.dataset_path, "models")
@@ -198,7 +202,7 @@ class LinemodFormatGenerator(Generator):
         mask = read_mask(mask_path)
         keep, boxes = [], []
         for entry in entries:
-            box = _bbox_of(mask, self.mask_value_of(int(entry["obj_id"])))
+            box = bbox_from_mask(mask, self.mask_value_of(int(entry["obj_id"])))
             if box is None:
                 self._skip(f"empty {self.mask_folder} for object {int(entry['obj_id'])}", image_id)
                 continue
@@ -249,18 +253,12 @@ class LinemodFormatGenerator(Generator):
         return None if all(v is None for v in values) else values
 
 
-def _bbox_of(mask, value):
-    from generators.augmentation import bbox_from_mask
-
-    return bbox_from_mask(mask, value)
-
-
 class LinemodGenerator(LinemodFormatGenerator):
     """One Linemod object in its own scene ``data/NN``: one class.
 
     Args:
-        dataset_path: str. Linemod_preprocessed root; None uses the built-in
-            synthetic dataset (``generators.default_data.default_linemod_path``).
+        dataset_path: str. Linemod_preprocessed root (``generators.registry``
+            falls back to ``generators.default_data.default_linemod_path()``).
         object_id: int. The Linemod object (e.g. 8 for the driller).
         train: bool. ``train.txt`` or ``test.txt``.
         symmetric: ``"bop"`` (default: ids 3, 7, 10, 11), ``"efficientpose"``
@@ -269,10 +267,6 @@ class LinemodGenerator(LinemodFormatGenerator):
     """
 
     def __init__(self, dataset_path, object_id, train=True, symmetric=datasets.DEFAULT_SYMMETRY_CONVENTION, **kwargs):
-        if dataset_path is None:
-            from generators.default_data import default_linemod_path
-
-            dataset_path = default_linemod_path()
         self.object_id = int(object_id)
         self.symmetric_object_ids = datasets.symmetric_object_ids("linemod", symmetric)
         name = datasets.object_name(self.object_id)

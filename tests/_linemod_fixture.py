@@ -17,7 +17,7 @@ import yaml
 from plyfile import PlyData, PlyElement
 
 from epose.core import datasets
-from epose.core.models3d import cube_corners
+from epose.core.geometry import box_corners
 
 LINEMOD_K = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
 IMAGE_SHAPE = (480, 640)
@@ -32,7 +32,7 @@ def object_size(object_id):
 
 def write_box_ply(path, size, dense=False):
     """A box mesh centred at the origin: its 8 corners (or ~600 surface points with ``dense``)."""
-    corners = cube_corners(-size / 2, size)
+    corners = box_corners(-size / 2, size)
     points = [corners]
     if dense:
         grid = np.linspace(-0.5, 0.5, 10)
@@ -109,7 +109,7 @@ def write_scene(root, scene_id, objects_per_image, num_images, rng, K=LINEMOD_K,
             cy = (k // cols + 0.5) * height / rows + rng.uniform(-10, 10)
             R, t = pose_at_pixel(rng, cx, cy, K)
             size = object_size(object_id)
-            corners = project(cube_corners(-size / 2, size), R, t, K)
+            corners = project(box_corners(-size / 2, size), R, t, K)
             colour = tuple(int(c) for c in rng.integers(100, 256, size=3))
             fill_box(image, corners, colour)
             if k == 0:

@@ -13,9 +13,8 @@ replaces each such chain with the same normalisation in NCHW::
 ``InstanceNormalization`` over (N, G, C/G*H*W) normalises each group with its
 own mean and (biased) variance, which is GroupNormalization's definition; the
 transposes cancel against the ones tf2onnx puts around the neighbouring
-convolutions when ONNX Runtime optimises the graph. Measured at phi 0 on 2
-cores: the network 74 -> 63 ms (``benchmarks/bench_runtime.py`` has the
-end-to-end figures).
+convolutions when ONNX Runtime optimises the graph, which then runs the
+network faster (``benchmarks/bench_runtime.py`` measures it).
 
 The functions take and return ``onnx.ModelProto`` and change nothing else.
 """
@@ -71,8 +70,8 @@ def group_norms_to_instance_norms(model, specs):
         norm calls replaced. A scope whose nodes do not have the expected
         shape (one reshape in, one reshape out) is left as it was.
     """
-    import onnx
-    from onnx import helper, numpy_helper
+    import onnx  # optional: the ``export`` extra
+    from onnx import numpy_helper
 
     model = _copy(model)
     graph = model.graph
@@ -86,41 +85,11 @@ def group_norms_to_instance_norms(model, specs):
             if found is None:
                 continue
             entry, exit_node = found
-            prefix = f"{exit_node.name}__nchw"
-            x, y = entry.input[0], exit_node.output[0]
-            constants = {
-                f"{prefix}/grouped_shape": np.array([0, spec.groups, -1], np.int64),
-                f"{prefix}/ones": np.ones(spec.groups, np.float32),
-                f"{prefix}/zeros": np.zeros(spec.groups, np.float32),
-            }
-            if spec.gamma is not None:
-                constants[f"{prefix}/gamma"] = spec.gamma.reshape(-1, 1, 1)
-            if spec.beta is not None:
-                constants[f"{prefix}/beta"] = spec.beta.reshape(-1, 1, 1)
+            constants, nodes = _nchw_norm(spec, entry.input[0], exit_node.output[0], f"{exit_node.name}__nchw")
             for name, value in constants.items():
                 if name not in initializers:
                     graph.initializer.append(numpy_helper.from_array(value, name))
                     initializers.add(name)
-            nodes = [
-                helper.make_node("Transpose", [x], [f"{prefix}/nchw"], perm=[0, 3, 1, 2], name=f"{prefix}/to_nchw"),
-                helper.make_node("Shape", [f"{prefix}/nchw"], [f"{prefix}/shape"], name=f"{prefix}/shape"),
-                helper.make_node("Reshape", [f"{prefix}/nchw", f"{prefix}/grouped_shape"], [f"{prefix}/grouped"],
-                                 name=f"{prefix}/group"),
-                helper.make_node("InstanceNormalization", [f"{prefix}/grouped", f"{prefix}/ones", f"{prefix}/zeros"],
-                                 [f"{prefix}/normalized"], epsilon=spec.epsilon, name=f"{prefix}/normalize"),
-                helper.make_node("Reshape", [f"{prefix}/normalized", f"{prefix}/shape"], [f"{prefix}/ungrouped"],
-                                 name=f"{prefix}/ungroup"),
-            ]
-            last = f"{prefix}/ungrouped"
-            if spec.gamma is not None:
-                nodes.append(helper.make_node("Mul", [last, f"{prefix}/gamma"], [f"{prefix}/scaled"],
-                                              name=f"{prefix}/scale"))
-                last = f"{prefix}/scaled"
-            if spec.beta is not None:
-                nodes.append(helper.make_node("Add", [last, f"{prefix}/beta"], [f"{prefix}/centred"],
-                                              name=f"{prefix}/centre"))
-                last = f"{prefix}/centred"
-            nodes.append(helper.make_node("Transpose", [last], [y], perm=[0, 2, 3, 1], name=f"{prefix}/to_nhwc"))
             position = list(graph.node).index(exit_node)
             graph.node.remove(exit_node)
             for offset, node in enumerate(nodes):
@@ -133,8 +102,41 @@ def group_norms_to_instance_norms(model, specs):
     return model, replaced
 
 
+def _nchw_norm(spec, x, y, prefix):
+    """(initializers {name: array}, nodes) of one GroupNormalization in NCHW, from tensor ``x`` to ``y``.
+
+    Every new name starts with ``prefix``.
+    """
+    from onnx import helper  # optional: the ``export`` extra
+
+    constants = {
+        f"{prefix}/grouped_shape": np.array([0, spec.groups, -1], np.int64),
+        f"{prefix}/ones": np.ones(spec.groups, np.float32),
+        f"{prefix}/zeros": np.zeros(spec.groups, np.float32),
+    }
+    nodes = [
+        helper.make_node("Transpose", [x], [f"{prefix}/nchw"], perm=[0, 3, 1, 2], name=f"{prefix}/to_nchw"),
+        helper.make_node("Shape", [f"{prefix}/nchw"], [f"{prefix}/shape"], name=f"{prefix}/shape"),
+        helper.make_node("Reshape", [f"{prefix}/nchw", f"{prefix}/grouped_shape"], [f"{prefix}/grouped"],
+                         name=f"{prefix}/group"),
+        helper.make_node("InstanceNormalization", [f"{prefix}/grouped", f"{prefix}/ones", f"{prefix}/zeros"],
+                         [f"{prefix}/normalized"], epsilon=spec.epsilon, name=f"{prefix}/normalize"),
+        helper.make_node("Reshape", [f"{prefix}/normalized", f"{prefix}/shape"], [f"{prefix}/ungrouped"],
+                         name=f"{prefix}/ungroup"),
+    ]
+    last = f"{prefix}/ungrouped"
+    for op, value, step in (("Mul", spec.gamma, "scale"), ("Add", spec.beta, "centre")):
+        if value is not None:
+            constants[f"{prefix}/{step}_by"] = value.reshape(-1, 1, 1)
+            nodes.append(helper.make_node(op, [last, f"{prefix}/{step}_by"], [f"{prefix}/{step}d"],
+                                          name=f"{prefix}/{step}"))
+            last = f"{prefix}/{step}d"
+    nodes.append(helper.make_node("Transpose", [last], [y], perm=[0, 2, 3, 1], name=f"{prefix}/to_nhwc"))
+    return constants, nodes
+
+
 def _copy(model):
-    import onnx
+    import onnx  # optional: the ``export`` extra
 
     copy = onnx.ModelProto()
     copy.CopyFrom(model)

@@ -15,6 +15,8 @@ from __future__ import annotations
 import json
 import pathlib
 
+from epose.core.config import ModelConfig
+
 RUN_FORMAT = "epose-keras-run"
 RUN_VERSION = 1
 CONFIG_FILE = "config.json"
@@ -60,8 +62,9 @@ def load_run_model(run_dir, weights="best"):
     Returns:
         EfficientPose (``.training``, ``.prediction``, ``.config``).
     """
-    from epose.core.config import ModelConfig
+    # The model layers import TensorFlow; imported on use so that the scripts' -h answers without it.
     from efficientpose.model import build_from_config
+    from efficientpose.weights import load_weights
 
     config = read_run_config(run_dir)
     model = build_from_config(ModelConfig.from_dict(config["model"]))
@@ -70,8 +73,6 @@ def load_run_model(run_dir, weights="best"):
         path = run_dir / config["files"]["best"]
         if not path.is_file():
             raise FileNotFoundError(f"{path} does not exist (no best checkpoint was written); try weights='last'.")
-        from efficientpose.weights import load_weights
-
         load_weights(model, path, verbose=False)
     elif weights == "last":
         state = read_state(run_dir)
@@ -140,8 +141,6 @@ def model_config(config_path=None, **overrides):
     Raises:
         BadInput: no phi / num_classes anywhere, or an invalid configuration.
     """
-    from epose.core.config import ModelConfig
-
     values, whole = {}, {}
     if config_path is not None:
         whole = _read_json_object(config_path)
@@ -171,6 +170,7 @@ def load_model(weights, config_path=None, **overrides):
     Raises:
         BadInput: missing weights, no configuration, weights of another configuration.
     """
+    # As in load_run_model: TensorFlow only when a model is built.
     from efficientpose.model import build_from_config
     from efficientpose.weights import load_weights
 

@@ -19,6 +19,8 @@ import dataclasses
 
 import numpy as np
 
+from epose.core.geometry import box_iou
+
 
 @dataclasses.dataclass(frozen=True)
 class AnchorParameters:
@@ -180,23 +182,6 @@ def translation_transform(translation_anchors, gt_translations):
     return np.stack([dx, dy, gt_translations[:, 2]], axis=1)
 
 
-def box_iou(boxes_a, boxes_b):
-    """Pairwise IoU of (N, 4) and (K, 4) boxes (x1, y1, x2, y2) -> (N, K).
-
-    Uses the keras-retinanet convention of the original (``+1`` pixel on
-    widths and heights), so anchor assignment matches the original exactly.
-    """
-    a = np.asarray(boxes_a, dtype=np.float64)
-    b = np.asarray(boxes_b, dtype=np.float64)
-    area_b = (b[:, 2] - b[:, 0] + 1) * (b[:, 3] - b[:, 1] + 1)
-    area_a = (a[:, 2] - a[:, 0] + 1) * (a[:, 3] - a[:, 1] + 1)
-    iw = np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0]) + 1
-    ih = np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1]) + 1
-    inter = np.clip(iw, 0, None) * np.clip(ih, 0, None)
-    union = area_a[:, None] + area_b[None, :] - inter
-    return np.where(inter > 0, inter / np.maximum(union, 1e-12), 0.0)
-
-
 def assign_anchors(anchors, gt_boxes, negative_overlap=0.4, positive_overlap=0.5):
     """Matches anchors to ground-truth boxes as the original does.
 
@@ -208,7 +193,8 @@ def assign_anchors(anchors, gt_boxes, negative_overlap=0.4, positive_overlap=0.5
         dict with ``positive`` (A,) bool, ``ignore`` (A,) bool and ``argmax``
         (A,) int: the index of each anchor's best ground-truth box.
     """
-    overlaps = box_iou(anchors, gt_boxes)
+    # The original's +1 pixel convention, so that anchor assignment matches it exactly.
+    overlaps = box_iou(anchors, gt_boxes, pixel_offset=1.0)
     argmax = np.argmax(overlaps, axis=1)
     best = overlaps[np.arange(len(argmax)), argmax]
     positive = best >= positive_overlap

@@ -1,6 +1,6 @@
-"""Geometry of 3D boxes shared by the driving datasets (nuScenes, KITTI).
+"""The project's geometry: cube corners, rotations, frames, projection, image boxes, diameters.
 
-Pure numpy functions, no dataset I/O. Conventions:
+Pure numpy (and scipy) functions, no dataset I/O, no TensorFlow. Conventions:
 
 * Points are rows: ``(N, 3)`` arrays of ``(x, y, z)``; a pose ``(R, t)`` maps
   object-frame points ``p`` to ``R @ p + t``.
@@ -16,50 +16,72 @@ Pure numpy functions, no dataset I/O. Conventions:
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import ConvexHull, QhullError
+from scipy.spatial.distance import cdist
 from scipy.spatial.transform import Rotation
 
-# === Corner order tables ===
+# === Corner order ===
 
-# nuScenes devkit (`Box.corners`): object frame x forward (length), y left
+# The one corner order of the project: corner i has the sign ``CUBE_SIGNS[i]``
+# along the object x, y, z axes. Corners 0-3 are the face z = min, 4-7 the
+# face z = max; within a face the order runs (-x,-y), (+x,-y), (+x,+y), (-x,+y),
+# so that corner i + 4 lies above corner i. Loss points, drawings and exports
+# all use this order.
+CUBE_SIGNS = np.array(
+    [
+        [-1, -1, -1],
+        [1, -1, -1],
+        [1, 1, -1],
+        [-1, 1, -1],
+        [-1, -1, 1],
+        [1, -1, 1],
+        [1, 1, 1],
+        [-1, 1, 1],
+    ],
+    dtype=np.float64,
+)
+
+# The 12 edges of a cube in ``CUBE_SIGNS`` order: the two faces, then the
+# four edges joining them.
+CUBE_EDGES = ((0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7))
+
+
+def _permutation(signs):
+    """Indices ``p`` with ``CUBE_SIGNS[p] == signs`` row by row."""
+    return tuple(int(np.flatnonzero((CUBE_SIGNS == row).all(axis=1))[0]) for row in signs)
+
+
+# Devkit corner orders, as permutations of ``CUBE_SIGNS``:
+# ``corners_in_devkit_order = canonical_corners[CORNER_PERMUTATIONS[name]]``.
+#
+# nuScenes devkit (``Box.corners``): object frame x forward (length), y left
 # (width), z up (height). Corners 0-3 are the front face (x = +l/2), 4-7 the
 # rear face; within a face: (left, top), (right, top), (right, bottom),
 # (left, bottom). Extents are (l, w, h).
-NUSCENES_CORNER_SIGNS = np.array(
-    [
-        [1, 1, 1],
-        [1, -1, 1],
-        [1, -1, -1],
-        [1, 1, -1],
-        [-1, 1, 1],
-        [-1, -1, 1],
-        [-1, -1, -1],
-        [-1, 1, -1],
-    ],
-    dtype=np.float64,
-)
-
-# KITTI devkit (`computeBox3D`), centred on the cube centre: object frame x
+#
+# KITTI devkit (``computeBox3D``), centred on the cube centre: object frame x
 # forward (length), y down (height), z (width). Corners 0-3 are the bottom
 # face (y = +h/2, since y points down), 4-7 the top face, each face in the
 # order (+x,+z), (+x,-z), (-x,-z), (-x,+z). Extents are (l, h, w).
-KITTI_CORNER_SIGNS = np.array(
-    [
-        [1, 1, 1],
-        [1, 1, -1],
-        [-1, 1, -1],
-        [-1, 1, 1],
-        [1, -1, 1],
-        [1, -1, -1],
-        [-1, -1, -1],
-        [-1, -1, 1],
-    ],
-    dtype=np.float64,
-)
+CORNER_PERMUTATIONS = {
+    "canonical": tuple(range(8)),
+    "nuscenes": _permutation([[1, 1, 1], [1, -1, 1], [1, -1, -1], [1, 1, -1],
+                              [-1, 1, 1], [-1, -1, 1], [-1, -1, -1], [-1, 1, -1]]),
+    "kitti": _permutation([[1, 1, 1], [1, 1, -1], [-1, 1, -1], [-1, 1, 1],
+                           [1, -1, 1], [1, -1, -1], [-1, -1, -1], [-1, -1, 1]]),
+}
+# Points compared with all others per block when the diameter is brute-forced
+# (bounds the distance table to this many rows).
+_DIAMETER_BLOCK = 2048
 
-CORNER_SIGNS = {"nuscenes": NUSCENES_CORNER_SIGNS, "kitti": KITTI_CORNER_SIGNS}
+CORNER_SIGNS = {name: CUBE_SIGNS[list(p)] for name, p in CORNER_PERMUTATIONS.items()}
 
 
 # === Rotations ===
+
+# Largest deviation of R @ R.T from the identity and of det(R) from 1 accepted
+# as a rotation (float32 matrices and 8-decimal dataset files pass).
+ROTATION_TOLERANCE = 1e-4
 
 def quaternion_to_matrix(quaternion):
     """Rotation matrix of a unit quaternion (normalised first).
@@ -93,18 +115,75 @@ def matrix_to_quaternion(rotation):
     return wxyz.reshape(R.shape[:-2] + (4,))
 
 
-def matrix_to_axis_angle(rotation):
-    """Axis-angle vectors (radians, angle in [0, pi]) of (..., 3, 3) rotations -> (..., 3)."""
+def check_rotations(rotation, name="rotation"):
+    """Rotation matrices as float64, checked.
+
+    Args:
+        rotation: (..., 3, 3) matrices.
+        name: str. The argument's name in error messages.
+    Returns:
+        (..., 3, 3) float64 array.
+    Raises:
+        ValueError: a matrix is not finite, or ``R @ R.T`` differs from the
+            identity or ``det(R)`` from 1 by more than ``ROTATION_TOLERANCE``.
+    """
     R = np.asarray(rotation, dtype=np.float64)
+    if R.ndim < 2 or R.shape[-2:] != (3, 3):
+        raise ValueError(f"{name} must be rotation matrices of shape (..., 3, 3), got an array of shape {R.shape}.")
+    if not np.all(np.isfinite(R)):
+        raise ValueError(f"{name} must be finite, got NaN or infinite values.")
+    flat = R.reshape(-1, 3, 3)
+    gram_error = np.abs(flat @ np.swapaxes(flat, 1, 2) - np.eye(3)).max(axis=(1, 2))
+    det = np.linalg.det(flat)
+    bad = np.flatnonzero((gram_error > ROTATION_TOLERANCE) | (np.abs(det - 1.0) > ROTATION_TOLERANCE))
+    if bad.size:
+        k = bad[0]
+        raise ValueError(
+            f"{name} must hold rotation matrices (R @ R.T = I and det(R) = 1 within "
+            f"{ROTATION_TOLERANCE}); matrix {k} has det {det[k]:.6g} and max |R @ R.T - I| "
+            f"{gram_error[k]:.3g}. Convert axis-angle vectors with axis_angle_to_matrix()."
+        )
+    return R
+
+
+def matrix_to_axis_angle(rotation):
+    """Axis-angle vectors of rotation matrices (checked with ``check_rotations``).
+
+    Args:
+        rotation: (..., 3, 3) rotation matrices.
+    Returns:
+        (..., 3) float64 vectors ``axis * angle``, angle in radians in [0, pi]
+        (at pi, either of the two opposite axes).
+    """
+    R = check_rotations(rotation)
     vectors = Rotation.from_matrix(R.reshape(-1, 3, 3)).as_rotvec()
     return vectors.reshape(R.shape[:-2] + (3,))
 
 
 def axis_angle_to_matrix(axis_angle):
-    """Rotation matrices (..., 3, 3) of axis-angle vectors (..., 3) in radians."""
+    """Rotation matrices of axis-angle vectors (Rodrigues' formula).
+
+    Exact at angle 0 (the identity) and at pi.
+
+    Args:
+        axis_angle: (..., 3) vectors ``axis * angle``, angle in radians. The
+            network's rotation output is axis-angle / pi: multiply it by pi first.
+    Returns:
+        (..., 3, 3) float64 rotation matrices.
+    """
     v = np.asarray(axis_angle, dtype=np.float64)
-    matrices = Rotation.from_rotvec(v.reshape(-1, 3)).as_matrix()
-    return matrices.reshape(v.shape[:-1] + (3, 3))
+    if v.ndim < 1 or v.shape[-1] != 3:
+        raise ValueError(f"axis_angle must have shape (..., 3), got an array of shape {v.shape}.")
+    if not np.all(np.isfinite(v)):
+        raise ValueError("axis_angle must be finite, got NaN or infinite values.")
+    angle = np.sqrt(np.einsum("...i,...i->...", v, v))[..., None, None]
+    kx, ky, kz = np.moveaxis(v, -1, 0)
+    zero = np.zeros_like(kx)
+    # The unnormalised cross-product matrix [v]x = angle [k]x; dividing the
+    # Rodrigues terms by angle and angle^2 keeps angle 0 exact.
+    cross = np.stack([zero, -kz, ky, kz, zero, -kx, -ky, kx, zero], axis=-1).reshape(v.shape[:-1] + (3, 3))
+    safe = np.where(angle > 0, angle, 1.0)
+    return np.eye(3) + (np.sin(angle) / safe) * cross + ((1.0 - np.cos(angle)) / safe**2) * (cross @ cross)
 
 
 def rotation_y(angle):
@@ -132,20 +211,31 @@ def yaw_of_matrix_y(rotation):
 
 # === Frames ===
 
-def transform_points(points, rotation, translation):
-    """``R @ p + t`` for row points.
+def transform_points(points, rotation, translation, scale=None):
+    """``R @ (scale * p) + t`` for row points; batch dimensions broadcast.
 
     Args:
-        points: (..., N, 3) points.
-        rotation: (..., 3, 3) rotation(s).
+        points: (..., N, 3) points, e.g. (P, 3) model points.
+        rotation: (..., 3, 3) rotation(s), e.g. (M, 3, 3) for M poses.
         translation: (..., 3) translation(s), same unit as the points.
+        scale: None, or (..., 3) per-axis factors applied to the points
+            before the rotation.
     Returns:
-        (..., N, 3) float64 points.
+        (..., N, 3) float64 points: (P, 3) points with (M, 3, 3) rotations
+        give (M, P, 3).
     """
     p = np.asarray(points, dtype=np.float64)
     R = np.asarray(rotation, dtype=np.float64)
     t = np.asarray(translation, dtype=np.float64)
-    return np.einsum("...ij,...nj->...ni", R, p) + t[..., None, :]
+    if p.shape[-1:] != (3,) or R.shape[-2:] != (3, 3) or t.shape[-1:] != (3,):
+        raise ValueError(
+            f"transform_points needs points (..., N, 3), rotation (..., 3, 3) and translation (..., 3), "
+            f"got shapes {p.shape}, {R.shape} and {t.shape}."
+        )
+    if scale is not None:
+        # R @ diag(s): the scale scales the rotation's columns.
+        R = R * np.asarray(scale, dtype=np.float64)[..., None, :]
+    return p @ np.swapaxes(R, -1, -2) + t[..., None, :]
 
 
 def inverse_transform_points(points, rotation, translation):
@@ -183,7 +273,8 @@ def cube_corners(extents, order="nuscenes"):
     Args:
         extents: (..., 3) full side lengths along the object x, y, z axes:
             (l, w, h) for ``order="nuscenes"``, (l, h, w) for ``"kitti"``.
-        order: ``"nuscenes"`` or ``"kitti"``: whose devkit corner order.
+        order: ``"canonical"`` (``CUBE_SIGNS``, the project's order),
+            ``"nuscenes"`` or ``"kitti"``: whose corner order.
     Returns:
         (..., 8, 3) float64 corners, same unit as ``extents``.
     """
@@ -195,28 +286,89 @@ def cube_corners(extents, order="nuscenes"):
     return CORNER_SIGNS[order] * (e[..., None, :] / 2.0)
 
 
+def box_corners(minimum, size):
+    """The 8 corners of the axis-aligned box ``minimum .. minimum + size``, in ``CUBE_SIGNS`` order.
+
+    Args:
+        minimum: (3,) (min_x, min_y, min_z), e.g. from models_info.yml, mm.
+        size: (3,) (size_x, size_y, size_z), same unit.
+    Returns:
+        (8, 3) float64 corners.
+    """
+    low = np.asarray(minimum, dtype=np.float64)
+    extent = np.asarray(size, dtype=np.float64)
+    return low + extent * (CUBE_SIGNS + 1.0) / 2.0
+
+
+def object_diameter(points):
+    """Largest distance between two of the points (exact), same unit as the points.
+
+    The farthest pair lies on the convex hull, so only hull vertices are
+    compared; a flat or degenerate set falls back to comparing all points.
+
+    Args:
+        points: (N, 3) points, e.g. model vertices in mm.
+    Returns:
+        float; 0.0 for fewer than two points.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"points must have shape (N, 3), got an array of shape {p.shape}.")
+    if len(p) < 2:
+        return 0.0
+    try:
+        p = p[ConvexHull(p).vertices]
+    except (QhullError, ValueError):
+        pass
+    best = 0.0
+    for start in range(0, len(p), _DIAMETER_BLOCK):
+        best = max(best, float(cdist(p[start:start + _DIAMETER_BLOCK], p, "sqeuclidean").max()))
+    return float(np.sqrt(best))
+
+
 def posed_corners(extents, rotation, translation, order="nuscenes"):
     """Cube corners moved by the pose: (..., 8, 3) ``R @ corner + t``."""
     return transform_points(cube_corners(extents, order), rotation, translation)
 
 
-def project_points(points, camera_matrix):
-    """Pinhole projection of camera-frame points.
+def project_points(points_camera, camera_matrix):
+    """Pinhole projection of camera-frame points, without distortion.
+
+    ``u = fx X / Z + cx``, ``v = fy Y / Z + cy``.
 
     Args:
-        points: (..., N, 3) points in the camera frame (z forward).
-        camera_matrix: (3, 3) intrinsics K, pixels.
+        points_camera: (..., N, 3) points in the camera frame (z forward).
+        camera_matrix: (3, 3) intrinsics K in pixels, or (..., 3, 3) one per
+            batch entry.
     Returns:
         (..., N, 2) float64 pixel coordinates (u, v); meaningless for z <= 0
         (callers check depth first).
     """
-    p = np.asarray(points, dtype=np.float64)
+    p = np.asarray(points_camera, dtype=np.float64)
     K = np.asarray(camera_matrix, dtype=np.float64)
-    if K.shape != (3, 3):
-        raise ValueError(f"camera_matrix must be 3x3, got shape {K.shape}.")
-    uvw = p @ K.T
+    if K.shape[-2:] != (3, 3) or p.shape[-1:] != (3,):
+        raise ValueError(
+            f"project_points needs points (..., N, 3) and a camera_matrix of shape (3, 3), "
+            f"got shapes {p.shape} and {K.shape}."
+        )
+    uvw = p @ np.swapaxes(K, -1, -2)
     with np.errstate(divide="ignore", invalid="ignore"):
         return uvw[..., :2] / uvw[..., 2:3]
+
+
+def project_posed_points(points, rotation, translation, camera_matrix):
+    """Pixels of object-frame points seen with a pose: ``K (R p + t)``, divided by depth.
+
+    Args:
+        points: (N, 3) object-frame points, dataset units (mm for Linemod).
+        rotation: (3, 3) rotation matrix (or (..., 3, 3)); convert axis-angle
+            vectors with ``axis_angle_to_matrix`` first.
+        translation: (3,) (or (..., 3)) translation, same unit as the points.
+        camera_matrix: (3, 3) intrinsics K, pixels.
+    Returns:
+        (N, 2) (or (..., N, 2)) float64 pixel coordinates (u, v).
+    """
+    return project_points(transform_points(points, rotation, translation), camera_matrix)
 
 
 def bounding_box(points_2d):
@@ -231,6 +383,78 @@ def clip_boxes(boxes, image_size):
     width, height = image_size
     limits = np.array([width, height, width, height], dtype=np.float64)
     return np.clip(b, 0.0, limits)
+
+
+def check_boxes(boxes, name="boxes"):
+    """(N, >= 4) boxes -> (N, 4) finite float64 (extra columns dropped)."""
+    array = np.asarray(boxes, dtype=np.float64)
+    if array.ndim == 1 and array.size == 0:
+        array = array.reshape(0, 4)
+    if array.ndim != 2 or array.shape[1] < 4:
+        raise ValueError(
+            f"{name} must be an array of shape (N, 4) with x1, y1, x2, y2 in pixels, "
+            f"got an array of shape {array.shape}."
+        )
+    array = array[:, :4]
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} must be finite, got NaN or infinite values.")
+    return array
+
+
+def box_iou(boxes_a, boxes_b, pixel_offset=0.0):
+    """Pairwise intersection over union of axis-aligned image boxes.
+
+    Args:
+        boxes_a: (N, 4) boxes x1, y1, x2, y2 in pixels (extra columns ignored).
+        boxes_b: (M, 4) boxes likewise.
+        pixel_offset: float added to every width and height. 0 gives the
+            continuous IoU; 1 counts the pixels of boxes with inclusive
+            integer corners (the keras-retinanet convention of the original
+            EfficientPose's anchor assignment and evaluation).
+    Returns:
+        (N, M) float64 IoU in [0, 1]; 0 where boxes do not overlap.
+    """
+    a = check_boxes(boxes_a, "boxes_a")
+    b = check_boxes(boxes_b, "boxes_b")
+    width = np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0]) + pixel_offset
+    height = np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1]) + pixel_offset
+    intersection = np.where((width > 0) & (height > 0), width * height, 0.0)
+    area_a = (a[:, 2] - a[:, 0] + pixel_offset) * (a[:, 3] - a[:, 1] + pixel_offset)
+    area_b = (b[:, 2] - b[:, 0] + pixel_offset) * (b[:, 3] - b[:, 1] + pixel_offset)
+    union = area_a[:, None] + area_b[None, :] - intersection
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(intersection > 0, intersection / np.where(union > 0, union, 1.0), 0.0)
+
+
+def bbox_from_mask(mask, value=None):
+    """Box of the pixels of a mask equal to ``value`` (any non-zero pixel when None).
+
+    Args:
+        mask: (H, W) integer or bool mask.
+        value: int or None.
+    Returns:
+        (4,) float64 (x1, y1, x2, y2): column and row indices of the first and
+        last matching pixels (inclusive), or None when no pixel matches.
+    """
+    m = np.asarray(mask)
+    hits = (m != 0) if value is None else (m == value)
+    rows = np.flatnonzero(hits.any(axis=1))
+    if rows.size == 0:
+        return None
+    cols = np.flatnonzero(hits.any(axis=0))
+    return np.array([cols[0], rows[0], cols[-1], rows[-1]], dtype=np.float64)
+
+
+def xyxy_to_xywh(box):
+    """Inclusive pixel box (x1, y1, x2, y2) -> [x, y, w, h] ints, as Linemod's ``obj_bb``.
+
+    ``w = x2 - x1 + 1`` pixels (a one-pixel box has w = 1); None (no pixel)
+    gives [0, 0, 0, 0].
+    """
+    if box is None:
+        return [0, 0, 0, 0]
+    x1, y1, x2, y2 = (int(round(float(c))) for c in box)
+    return [x1, y1, x2 - x1 + 1, y2 - y1 + 1]
 
 
 def box_area(boxes):
@@ -291,7 +515,7 @@ def cube_masks(corners_2d, depths, image_shape):
         (height, width) uint8 mask: 0 background, i + 1 for cube i (cubes
         beyond the 255th are not drawn).
     """
-    import cv2
+    import cv2  # only the mask rasteriser needs OpenCV; the rest of the module is numpy
 
     height, width = int(image_shape[0]), int(image_shape[1])
     mask = np.zeros((height, width), dtype=np.uint8)

@@ -1,25 +1,29 @@
-"""Meshes for the synthetic datasets: read .obj/.ply, convert to mm, write Linemod models.
+"""3D object models: meshes, Linemod model files (PLY, ``models_info.yml``) and loss points.
 
 A Linemod model is a PLY file ``models/obj_NN.ply`` with vertices in millimetres, in a model
 frame whose origin is the centre of the model's axis-aligned bounding cube, and one entry of
 ``models/models_info.yml``: ``{diameter, min_x, min_y, min_z, size_x, size_y, size_z}`` (mm),
-where the diameter is the largest distance between two vertices.
+where the diameter is the largest distance between two vertices. Reading and writing both
+live here. Units are those of the dataset (mm for Linemod) unless stated otherwise.
 """
 
+from __future__ import annotations
+
 import dataclasses
+import os
 import pathlib
 
 import numpy as np
 import plyfile
 import yaml
-from scipy.spatial import ConvexHull, QhullError
-from scipy.spatial.distance import cdist
+
+from epose.core.geometry import box_corners, object_diameter
 
 # Millimetres per unit of the units a user mesh may come in.
 MM_PER_UNIT = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 
-# Pairs of vertices compared per block when the diameter is brute-forced.
-_DIAMETER_BLOCK = 2048
+_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+MODEL_INFO_KEYS = ("diameter", "min_x", "min_y", "min_z", "size_x", "size_y", "size_z")
 
 
 class MeshError(ValueError):
@@ -46,7 +50,93 @@ class Mesh:
         return Mesh(self.vertices + np.asarray(offset, dtype=np.float64), self.faces)
 
 
-# === Reading ===
+# === Linemod model files ===
+
+
+def read_yaml(path, what="file"):
+    """Reads a YAML file, raising errors that name it."""
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"The {what} {path} does not exist.")
+    with open(path, encoding="utf-8") as handle:
+        try:
+            content = yaml.load(handle, Loader=_LOADER)
+        except yaml.YAMLError as error:
+            raise ValueError(f"The {what} {path} is not valid YAML: {error}") from error
+    if not isinstance(content, dict):
+        raise ValueError(f"The {what} {path} must hold a mapping, got {type(content).__name__}.")
+    return content
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelInfo:
+    """One entry of ``models_info.yml``.
+
+    Attributes:
+        diameter: float. Largest distance between two vertices, mm.
+        minimum: (3,) float64 (min_x, min_y, min_z), mm.
+        size: (3,) float64 (size_x, size_y, size_z), mm.
+    """
+
+    diameter: float
+    minimum: np.ndarray
+    size: np.ndarray
+
+    @property
+    def cube(self) -> np.ndarray:
+        """(8, 3) float64 corners of the bounding cube, mm, in ``geometry.CUBE_SIGNS`` order."""
+        return box_corners(self.minimum, self.size)
+
+
+def read_models_info(path):
+    """Parses ``models/models_info.yml``.
+
+    Returns:
+        dict object_id (int) -> ModelInfo.
+    """
+    content = read_yaml(path, "models info file")
+    infos = {}
+    for key, entry in content.items():
+        missing = [k for k in MODEL_INFO_KEYS if not isinstance(entry, dict) or k not in entry]
+        if missing:
+            raise ValueError(f"{path}: the entry of object id {key} lacks {missing}.")
+        size = np.array([entry["size_x"], entry["size_y"], entry["size_z"]], dtype=np.float64)
+        if not np.all(size > 0) or not float(entry["diameter"]) > 0:
+            raise ValueError(
+                f"{path}: object id {key} has a non-positive size {size.tolist()} or diameter "
+                f"{entry['diameter']!r}."
+            )
+        infos[int(key)] = ModelInfo(
+            diameter=float(entry["diameter"]),
+            minimum=np.array([entry["min_x"], entry["min_y"], entry["min_z"]], dtype=np.float64),
+            size=size,
+        )
+    return infos
+
+
+def read_ply_vertices(path, object_id=None):
+    """Vertices of a PLY mesh.
+
+    Args:
+        path: str. The ``.ply`` file (ascii or binary).
+        object_id: int or None. Only used in error messages.
+    Returns:
+        (N, 3) float32 x, y, z in the file's units (mm for Linemod).
+    """
+    label = f" (object id {object_id})" if object_id is not None else ""
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"The model file {path}{label} does not exist.")
+    try:
+        data = plyfile.PlyData.read(path)
+        vertex = data["vertex"]
+        points = np.stack([vertex["x"], vertex["y"], vertex["z"]], axis=-1).astype(np.float32)
+    except Exception as error:  # plyfile raises several types on corrupt input
+        raise ValueError(f"The model file {path}{label} is not a readable PLY mesh with x, y, z vertices: {error}") from error
+    if points.shape[0] == 0 or not np.all(np.isfinite(points)):
+        raise ValueError(f"The model file {path}{label} has no vertices or non-finite coordinates.")
+    return points
+
+
+# === Meshes ===
 
 
 def load_mesh(path, units: str = "mm") -> Mesh:
@@ -179,26 +269,6 @@ def centred(mesh: Mesh) -> Mesh:
     return mesh.translated(-bbox_centre(mesh.vertices))
 
 
-def diameter(vertices: np.ndarray) -> float:
-    """Largest distance between two of the vertices (N, 3), exact.
-
-    The farthest pair lies on the convex hull, so only hull vertices are compared; a flat or
-    degenerate set falls back to comparing all vertices.
-    """
-    points = np.asarray(vertices, dtype=np.float64)
-    if len(points) < 2:
-        return 0.0
-    try:
-        points = points[ConvexHull(points).vertices]
-    except (QhullError, ValueError):
-        pass
-    best = 0.0
-    for start in range(0, len(points), _DIAMETER_BLOCK):
-        squared = cdist(points[start:start + _DIAMETER_BLOCK], points, "sqeuclidean")
-        best = max(best, float(squared.max()))
-    return float(np.sqrt(best))
-
-
 def decimated(mesh: Mesh, cells: int = 24) -> Mesh:
     """A coarse copy of the mesh by vertex clustering (for silhouettes, not for models).
 
@@ -225,7 +295,7 @@ def model_info(vertices: np.ndarray) -> dict:
     """
     low = vertices.min(axis=0)
     size = vertices.max(axis=0) - low
-    info = {"diameter": diameter(vertices)}
+    info = {"diameter": object_diameter(vertices)}
     info.update({f"min_{axis}": float(low[i]) for i, axis in enumerate("xyz")})
     info.update({f"size_{axis}": float(size[i]) for i, axis in enumerate("xyz")})
     return info
@@ -273,3 +343,32 @@ def write_models_info(path, infos: dict) -> None:
     """
     rounded = {int(obj_id): {key: round(float(value), 6) for key, value in info.items()} for obj_id, info in sorted(infos.items())}
     pathlib.Path(path).write_text(yaml.safe_dump(rounded, sort_keys=True), encoding="utf-8")
+
+
+# === Loss points ===
+
+
+def sample_points(points, num_points):
+    """Exactly ``num_points`` points of a model, never padded with zeros.
+
+    Point ``k`` of the result is vertex ``floor(k * N / num_points)``: with
+    more vertices than needed, an evenly spaced subsample of the vertex list;
+    with fewer, every vertex is repeated ``num_points // N`` or one more times,
+    the extra copies spread evenly over the list (for the 8 cube corners and
+    500 points: corners 0, 2, 4, 6 get 63 copies, the others 62, whose mean is
+    still the cube centre). A mean over the points never sees a zero pad.
+
+    Args:
+        points: (N, 3) model points, mm.
+        num_points: int >= 1.
+    Returns:
+        (num_points, 3) float32.
+    """
+    points = np.asarray(points, dtype=np.float32)
+    if num_points < 1:
+        raise ValueError(f"num_points must be >= 1, got {num_points!r}.")
+    count = points.shape[0]
+    if count == 0:
+        raise ValueError("Cannot sample loss points from an empty point set.")
+    indices = (np.arange(num_points) * count) // num_points
+    return points[indices]

@@ -1,0 +1,248 @@
+"""The callbacks of a training run: NaN guard, evaluation, best and resume checkpoints, learning rate, logs.
+
+The run folder they write (``epose.apps.runs`` has the format)::
+
+    phi_0_linemod_best_ADD.h5         best weights by the monitored metric, in the
+                                      original's legacy HDF5 layout (``efficientpose.weights``)
+    history.csv                       one row of losses and metrics per epoch
+    checkpoints/epoch-0003.weights.h5 last finished epoch: model and optimizer variables
+    checkpoints/state.json            epoch, optimizer iterations, learning rate and the
+                                      state of the best-checkpoint and learning-rate callbacks
+    logs/                             TensorBoard events (only with tensorboard installed)
+
+Every file is written to a temporary name and renamed, so an interrupted
+run keeps its last good checkpoint and loses at most the epoch in progress.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import pathlib
+import tempfile
+import time
+
+import keras
+import numpy as np
+
+from efficientpose.weights import save_weights
+from epose.apps.runs import CHECKPOINT_DIR, STATE_FILE, read_state
+from epose.core.files import write_atomically
+from eval.callback import EvaluateCallback
+from generators.registry import dataset_entry
+
+HISTORY_FILE = "history.csv"
+TENSORBOARD_DIR = "logs"
+# ReduceLROnPlateau of the original (on the mean ADD(-S) distance).
+PLATEAU = dict(factor=0.5, patience=25, min_delta=1e-4, cooldown=0, min_lr=1e-7)
+# EvaluateCallback log key of the mean ADD(-S) distance (the original's
+# "MixedAveragePointDistanceMean_in_mm").
+MEAN_ADD_S_KEY = "mean_ADD(-S)_error"
+
+
+class NaNLossError(RuntimeError):
+    """Raised by ``NaNGuard`` when the training loss is no longer finite."""
+
+
+def _finite(logs, key):
+    """``logs[key]`` as a float, or None when it is absent or not finite."""
+    value = (logs or {}).get(key)
+    if value is None or not np.isfinite(float(value)):
+        return None
+    return float(value)
+
+
+class NaNGuard(keras.callbacks.Callback):
+    """Stops training (raises ``NaNLossError``) as soon as a batch loss is NaN or infinite.
+
+    Raising, rather than setting ``stop_training``, skips the epoch's
+    remaining callbacks, so no checkpoint of the broken weights is written.
+    """
+
+    def __init__(self):
+        super().__init__()
+        self.epoch = 0
+
+    def on_epoch_begin(self, epoch, logs=None):
+        self.epoch = epoch
+
+    def on_train_batch_end(self, batch, logs=None):
+        loss = (logs or {}).get("loss")
+        if loss is not None and not np.isfinite(float(loss)):
+            raise NaNLossError(f"the training loss became {float(loss)} at epoch {self.epoch + 1}, "
+                               f"batch {batch + 1}")
+
+
+class BestCheckpoint(keras.callbacks.Callback):
+    """Saves the weights (legacy HDF5 layout, atomic) when ``monitor`` improves.
+
+    Args:
+        path: the .h5 file. monitor: log key. mode: "max" or "min".
+        best: the best value so far (resume), or None.
+        enabled: False: track the best value only (``--no-snapshots``, non-chief workers).
+    """
+
+    def __init__(self, path, monitor, mode, best=None, enabled=True):
+        super().__init__()
+        self.path, self.monitor, self.mode, self.best, self.enabled = str(path), monitor, mode, best, enabled
+
+    def on_epoch_end(self, epoch, logs=None):
+        value = _finite(logs, self.monitor)
+        if value is None:
+            return
+        better = self.best is None or (value > self.best if self.mode == "max" else value < self.best)
+        if not better:
+            print(f"\nEpoch {epoch + 1}: {self.monitor} = {value:.4f}, best so far {self.best:.4f}")
+            return
+        previous, self.best = self.best, value
+        if self.enabled:
+            save_weights(self.model, self.path)
+        was = "" if previous is None else f" from {previous:.4f}"
+        print(f"\nEpoch {epoch + 1}: {self.monitor} improved{was} to {value:.4f}"
+              + (f", saved {self.path}" if self.enabled else ""))
+
+
+class ResumableReduceLROnPlateau(keras.callbacks.ReduceLROnPlateau):
+    """ReduceLROnPlateau whose counters can be restored after ``on_train_begin`` resets them."""
+
+    def __init__(self, state=None, **kwargs):
+        super().__init__(**kwargs)
+        self.initial_state = state
+
+    def on_train_begin(self, logs=None):
+        super().on_train_begin(logs)
+        if self.initial_state:
+            self.wait = int(self.initial_state["wait"])
+            self.cooldown_counter = int(self.initial_state["cooldown_counter"])
+            if self.initial_state.get("best") is not None:
+                self.best = float(self.initial_state["best"])
+
+    def on_epoch_end(self, epoch, logs=None):
+        if _finite(logs, self.monitor) is None:
+            return  # not evaluated this epoch, or nothing detected yet: no plateau step
+        super().on_epoch_end(epoch, logs)
+
+    def state(self):
+        best = None if self.best is None else float(self.best)
+        return {"wait": int(self.wait), "cooldown_counter": int(self.cooldown_counter),
+                "best": best if best is not None and np.isfinite(best) else None}
+
+
+class ResumeCheckpoint(keras.callbacks.Callback):
+    """After each epoch: model + optimizer variables and a JSON state, both atomic.
+
+    Writes ``checkpoints/epoch-NNNN.weights.h5`` (Keras 3 format: every
+    model and optimizer variable), then ``checkpoints/state.json`` naming
+    it, then removes the previous epoch's file; so state.json always names
+    a complete file.
+    """
+
+    def __init__(self, run_dir, best, plateau, write=True):
+        super().__init__()
+        self.folder = pathlib.Path(run_dir) / CHECKPOINT_DIR
+        self.best, self.plateau, self.write = best, plateau, write
+
+    def _save_weights(self, name):
+        # Keras picks the format by the file name's ending, so the temporary name keeps it.
+        fd, tmp = tempfile.mkstemp(prefix="tmp-", suffix=".weights.h5", dir=self.folder)
+        os.close(fd)
+        os.remove(tmp)
+        try:
+            self.model.save_weights(tmp)
+            os.replace(tmp, self.folder / name)
+        finally:
+            if os.path.exists(tmp):
+                os.remove(tmp)
+
+    def on_epoch_end(self, epoch, logs=None):
+        if not self.write:
+            return
+        self.folder.mkdir(parents=True, exist_ok=True)
+        name = f"epoch-{epoch + 1:04d}.weights.h5"
+        self._save_weights(name)
+        previous = read_state(self.folder.parent)
+        optimizer = self.model.optimizer
+        state = {
+            "epoch": epoch + 1,
+            "weights": name,
+            "iterations": int(optimizer.iterations.numpy()),
+            "learning_rate": float(np.asarray(optimizer.learning_rate)),
+            "best": {"monitor": self.best.monitor, "value": self.best.best},
+            "plateau": self.plateau.state(),
+            "logs": {k: float(v) for k, v in (logs or {}).items()
+                     if isinstance(v, (int, float, np.floating)) and np.isfinite(float(v))},
+            "time": time.strftime("%Y-%m-%d %H:%M:%S"),
+        }
+        write_atomically(self.folder / STATE_FILE, json.dumps(state, indent=2))
+        if previous and previous.get("weights") != name:
+            old = self.folder / previous["weights"]
+            if old.exists():
+                old.unlink()
+
+
+def monitors(args, validation_generator) -> dict:
+    """Metrics of the best checkpoint and of ReduceLROnPlateau, as the original chooses.
+
+    One object (Linemod): ADD, or ADD-S for a symmetric object; several
+    (Occlusion, the driving datasets): ADD(-S); the learning rate follows
+    the mean ADD(-S) distance. Without evaluation both follow the
+    (validation) loss.
+    """
+    if not args.evaluation:
+        loss = "val_loss" if args.compute_val_loss else "loss"
+        return {"best": loss, "best_mode": "min", "plateau": loss}
+    if dataset_entry(args.dataset_type).single_object:
+        object_id = validation_generator.class_labels_to_object_ids[0]
+        best = "ADD-S" if validation_generator.is_symmetric_object(object_id) else "ADD"
+    else:
+        best = "ADD(-S)"
+    return {"best": best, "best_mode": "max", "plateau": MEAN_ADD_S_KEY}
+
+
+def _tensorboard_dir(args, run_dir, write_files):
+    """The TensorBoard folder, or None (not asked for, not writing, or tensorboard not installed)."""
+    folder = str(run_dir / TENSORBOARD_DIR) if args.tensorboard_dir is None else args.tensorboard_dir
+    if folder and importlib.util.find_spec("tensorboard") is None:
+        print("TensorBoard logging is off: the 'tensorboard' package is not installed (pip install tensorboard); "
+              f"losses and metrics are written to {run_dir / HISTORY_FILE}.")
+        return None
+    return folder if folder and write_files else None
+
+
+def _evaluation(model, validation_generator, args, tensorboard_dir):
+    save_path = args.validation_image_save_path
+    entry = dataset_entry(args.dataset_type)
+    if save_path and entry.single_object:
+        save_path = os.path.join(save_path, entry.run_name(args))
+    # The model itself, not its .prediction view: evaluation then sees every
+    # detection down to the evaluation threshold, below the model's own filter.
+    return EvaluateCallback(model, validation_generator, every=1, tensorboard_dir=tensorboard_dir,
+                            verbose=1, save_path=save_path)
+
+
+def create_callbacks(model, validation_generator, args, run_dir, config, state, write_files=True) -> list:
+    """The training callbacks, in the order they must run at the end of an epoch.
+
+    NaN guard -> evaluation (adds ADD, ADD-S, ADD(-S), ... to the logs) ->
+    best checkpoint -> ReduceLROnPlateau -> history CSV -> TensorBoard ->
+    resume checkpoint (which records the others' state).
+    """
+    run_dir = pathlib.Path(run_dir)
+    chosen = config["monitors"]
+    tensorboard_dir = _tensorboard_dir(args, run_dir, write_files)
+    callbacks = [NaNGuard()]
+    if args.evaluation:
+        callbacks.append(_evaluation(model, validation_generator, args, tensorboard_dir))
+    best_state = (state or {}).get("best") or {}
+    best = BestCheckpoint(run_dir / config["files"]["best"], chosen["best"], chosen["best_mode"],
+                          best=best_state.get("value"), enabled=args.snapshots and write_files)
+    plateau = ResumableReduceLROnPlateau(state=(state or {}).get("plateau"), monitor=chosen["plateau"],
+                                         mode="min", verbose=1, **PLATEAU)
+    callbacks += [best, plateau]
+    if write_files:
+        callbacks.append(keras.callbacks.CSVLogger(str(run_dir / HISTORY_FILE), append=state is not None))
+    if tensorboard_dir:
+        callbacks.append(keras.callbacks.TensorBoard(log_dir=tensorboard_dir, histogram_freq=0, write_graph=False))
+    callbacks.append(ResumeCheckpoint(run_dir, best, plateau, write=write_files))
+    return callbacks

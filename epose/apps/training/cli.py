@@ -1,0 +1,199 @@
+"""The command line of ``train.py``: the parser, ``--resume`` merging and the checks before any build.
+
+The original EfficientPose options come first (subcommands ``linemod`` /
+``occlusion``, ``--phi``, ``--weights``, ``--batch-size``, ...), then
+ePose's (``--scale-subnet``, ``--norm``, ``--scale-activation``,
+``--loss-points``, ``--one-class``, ``--symmetric-loss``), then what the
+original lacked (``--image-size``, ``--resume``, ``--strategy``,
+``--mixed-precision``, ``--seed``). The datasets and their arguments come
+from ``generators.registry``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+
+from efficientpose.model import ORIGINAL_LEARNING_RATE
+from epose.apps.runs import BadInput
+from epose.apps.training.distribute import STRATEGIES
+from epose.apps.training.network import IMAGENET_NOTOP_SHA256
+from epose.apps.training.resume import resumed_arguments
+from epose.core.outputs import INFERENCE_SCORE_THRESHOLD
+from generators.registry import (DATASET_USAGE, DATASETS, DatasetError, add_dataset_subcommands, check_dataset_path,
+                                 dataset_entry)
+
+# The original's defaults that depend on nothing else.
+ORIGINAL_STEPS = 179 * 10  # ten passes over Linemod's ~179 training images per epoch
+ORIGINAL_EPOCHS = 500
+
+
+# === Value types ===
+
+
+def _positive_int(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
+    return value
+
+
+def _image_size(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a multiple of 128 (e.g. 256, 512), got {text!r}") from None
+    if value < 128 or value % 128:
+        raise argparse.ArgumentTypeError(f"expected a positive multiple of 128 (e.g. 256, 512), got {value}")
+    return value
+
+
+def _positive_float(text):
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
+    if not value > 0 or not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {value}")
+    return value
+
+
+# === Parser ===
+
+
+def _original_options(parser):
+    stamp = time.strftime("%d_%m_%Y_%H_%M_%S")
+    parser.add_argument("--weights", help="initial weights: 'imagenet' (backbone) or an .h5 file "
+                                          "(EfficientPose, ePose, EfficientDet or this project's)")
+    parser.add_argument("--freeze-backbone", action="store_true", help="do not train the backbone layers")
+    parser.add_argument("--no-freeze-bn", action="store_true", help="train the BatchNormalization layers")
+    parser.add_argument("--batch-size", type=_positive_int, default=1, help="images per batch (default 1)")
+    parser.add_argument("--lr", type=_positive_float, default=ORIGINAL_LEARNING_RATE,
+                        help=f"Adam learning rate (default {ORIGINAL_LEARNING_RATE:g})")
+    parser.add_argument("--no-color-augmentation", action="store_true", help="no colour augmentation")
+    parser.add_argument("--no-6dof-augmentation", action="store_true", help="no 6DoF augmentation")
+    parser.add_argument("--phi", type=int, default=0, choices=range(7), help="scaling coefficient 0..6 (default 0)")
+    parser.add_argument("--epochs", type=_positive_int, default=ORIGINAL_EPOCHS, help="epochs (default 500)")
+    parser.add_argument("--steps", type=_positive_int, default=None,
+                        help=f"steps per epoch (default {ORIGINAL_STEPS}; one pass over the data for the "
+                             "built-in synthetic dataset)")
+    parser.add_argument("--snapshot-path", default=os.path.join("checkpoints", stamp),
+                        help="parent of the run folder (default checkpoints/<date_time>)")
+    parser.add_argument("--tensorboard-dir", default=None,
+                        help="TensorBoard folder (default RUN/logs; '' for none); needs tensorboard installed")
+    parser.add_argument("--no-snapshots", dest="snapshots", action="store_false",
+                        help="do not save the best weights (the resume checkpoint is kept)")
+    parser.add_argument("--no-evaluation", dest="evaluation", action="store_false",
+                        help="no ADD / ADD-S evaluation after each epoch")
+    parser.add_argument("--compute-val-loss", action="store_true", help="compute the validation loss each epoch")
+    parser.add_argument("--score-threshold", type=float, default=INFERENCE_SCORE_THRESHOLD,
+                        help=f"score threshold of the detections ({INFERENCE_SCORE_THRESHOLD})")
+    parser.add_argument("--validation-image-save-path", default=None,
+                        help="folder for evaluation images with drawn cubes, each epoch")
+    parser.add_argument("--workers", type=int, default=4,
+                        help="data loading workers (default 4; 0: in the main thread)")
+    parser.add_argument("--multiprocessing", action="store_true", help="workers are processes, not threads")
+    parser.add_argument("--max-queue-size", type=_positive_int, default=10, help="batches queued by the workers")
+
+
+def _epose_options(parser):
+    parser.add_argument("--scale-subnet", action="store_true", help="ePose scaling subnet (learned cube size)")
+    parser.add_argument("--norm", choices=("group", "batch"), default="group",
+                        help="normalization of the pose heads: group (EfficientPose) or batch (ePose)")
+    parser.add_argument("--scale-activation", choices=("linear", "exp_offset"), default="linear",
+                        help="scale = raw (ePose) or exp(raw) + offset (bounded below)")
+    parser.add_argument("--scale-offset", type=float, default=0.2, help="offset of exp_offset (default 0.2)")
+    parser.add_argument("--loss-points", choices=("mesh", "cube"), default=None,
+                        help="loss points: mesh samples (original; the default for Linemod and Occlusion) "
+                             "or the 8 cube corners (ePose; the default with --one-class, nuScenes and KITTI)")
+    parser.add_argument("--num-loss-points", type=_positive_int, default=500,
+                        help="mesh points of the loss with --loss-points mesh (default 500)")
+    parser.add_argument("--one-class", action="store_true", help="occlusion: all objects one class (ePose)")
+    parser.add_argument("--symmetric-loss", choices=("add_s", "add_s_volume"), default="add_s",
+                        help="loss of symmetric objects; add_s_volume adds an extent term (needs --scale-subnet)")
+    parser.add_argument("--volume-weight", type=float, default=1.0, help="weight of the add_s_volume term")
+
+
+def _run_options(parser):
+    parser.add_argument("--image-size", type=_image_size, default=None,
+                        help="network input side, a multiple of 128 (default: the phi's, 512 at phi 0)")
+    parser.add_argument("--resume", metavar="RUN", default=None,
+                        help="continue the run in folder RUN (holding config.json) at its next epoch")
+    parser.add_argument("--strategy", choices=STRATEGIES, default="none",
+                        help="tf.distribute strategy: several GPUs (mirrored) or hosts (multi_worker, TF_CONFIG)")
+    parser.add_argument("--mixed-precision", action="store_true",
+                        help="mixed precision (mixed_float16; for GPUs)")
+    parser.add_argument("--seed", type=int, default=None, help="seed of weights, data order and augmentation")
+    parser.add_argument("--run-eagerly", action="store_true", help="no tf.function (debugging; slow per step)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``train.py`` (the original's options first, then ePose's and ours)."""
+    parser = argparse.ArgumentParser(
+        prog="train.py", description="Train EfficientPose / ePose (Keras 3) on Linemod, Occlusion, nuScenes or KITTI.")
+    add_dataset_subcommands(parser, "train.py")
+    _original_options(parser)
+    _epose_options(parser)
+    _run_options(parser)
+    return parser
+
+
+# === Parsing and checks ===
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    """Parses and checks the command line; exits with code 2 on a bad option.
+
+    With ``--resume RUN`` the arguments saved in ``RUN/config.json`` are
+    used, except those of ``resume.RESUME_OVERRIDES`` given on the command line.
+    """
+    parser = build_parser()
+    args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
+    try:
+        if args.resume is not None:
+            if args.dataset_type is not None:
+                raise BadInput(f"--resume {args.resume} takes the dataset from its config.json; "
+                               f"drop the '{args.dataset_type} ...' arguments")
+            args = resumed_arguments(args, parser)
+        elif args.dataset_type is None:
+            raise BadInput(f"choose a dataset: {DATASET_USAGE} (or --resume RUN)")
+        validate_args(args)
+    except (BadInput, DatasetError) as error:
+        parser.error(str(error))
+    return args
+
+
+def validate_args(args) -> None:
+    """Checks what can be checked without TensorFlow, fills dataset-dependent defaults; raises ``BadInput``."""
+    entry = dataset_entry(args.dataset_type)
+    if args.loss_points is None:
+        args.loss_points = entry.default_loss_points(args)
+    if args.workers < 0:
+        raise BadInput(f"--workers must be >= 0, got {args.workers}")
+    if not 0.0 <= args.score_threshold <= 1.0:
+        raise BadInput(f"--score-threshold must be in [0, 1], got {args.score_threshold}")
+    if args.scale_activation == "exp_offset" and not args.scale_offset >= 0:
+        raise BadInput(f"--scale-offset must be >= 0, got {args.scale_offset}")
+    if args.symmetric_loss == "add_s_volume" and not args.scale_subnet:
+        raise BadInput("--symmetric-loss add_s_volume needs --scale-subnet (without a predicted scale "
+                       "the extent term is always 0)")
+    if args.one_class and not entry.one_class:
+        one_class_datasets = [name for name, other in DATASETS.items() if other.one_class]
+        raise BadInput(f"--one-class applies to {' and '.join(one_class_datasets)}, not to {entry.name}")
+    if args.one_class and args.loss_points != "cube":
+        raise BadInput("--one-class joins 8 objects into one class whose prior is their average cube: "
+                       "use --loss-points cube")
+    if not entry.has_meshes and args.loss_points != "cube":
+        raise BadInput(f"{entry.name} has no meshes: use --loss-points cube")
+    check_dataset_path(args)
+    if args.weights not in (None, "imagenet") and not os.path.isfile(args.weights):
+        raise BadInput(f"--weights {args.weights!r}: no such file (give an .h5 weights file or 'imagenet')")
+    if args.weights == "imagenet" and args.phi not in IMAGENET_NOTOP_SHA256:
+        raise BadInput(f"--weights imagenet is known here for phi {sorted(IMAGENET_NOTOP_SHA256)}, not {args.phi}; "
+                       "download efficientnet-b<phi> notop weights and pass the file")

@@ -1,0 +1,81 @@
+"""The network of a training run: built for the dataset's classes, initial weights, frozen backbone, compiled."""
+
+from __future__ import annotations
+
+import keras
+
+from efficientpose.model import build_efficientpose, original_optimizer
+from efficientpose.weights import WeightsMismatchError, load_weights
+from epose.apps.runs import BadInput
+
+# ImageNet EfficientNet weights of the original (qubvel/efficientnet, autoaugment, no top).
+IMAGENET_URL = "https://github.com/Callidior/keras-applications/releases/download/efficientnet/"
+IMAGENET_NOTOP_SHA256 = {
+    0: "c1421ad80a9fc67c2cc4000f666aa50789ce39eedb4e06d531b0c593890ccff3",
+    1: "75de265d03ac52fa74f2f510455ba64f9c7c5fd96dc923cd4bfefa3d680c4b68",
+    2: "433b60584fafba1ea3de07443b74cfd32ce004a012020b07ef69e22ba8669333",
+}
+# Names of the backbone layers (EfficientNet naming, fixed by the weight contract).
+BACKBONE_PREFIXES = ("stem_", "block")
+
+
+def create_model(args, generator):
+    """Builds the EfficientPose / ePose model for the generator's classes (no weights loaded)."""
+    return build_efficientpose(
+        args.phi, generator.num_classes(), scale_subnet=args.scale_subnet, norm=args.norm,
+        scale_activation=args.scale_activation, score_threshold=args.score_threshold,
+        freeze_bn=not args.no_freeze_bn, input_size=args.image_size, scale_offset=args.scale_offset,
+        translation_scale_norm=float(generator.translation_scale_norm),
+    )
+
+
+def imagenet_weights_path(phi) -> str:
+    """The original's ImageNet EfficientNet-B<phi> (no top) file, downloaded once into ~/.keras/models."""
+    name = f"efficientnet-b{phi}_weights_tf_dim_ordering_tf_kernels_autoaugment_notop.h5"
+    try:
+        return keras.utils.get_file(name, IMAGENET_URL + name, cache_subdir="models",
+                                    file_hash=IMAGENET_NOTOP_SHA256[phi])
+    except Exception as error:  # no network, bad hash, ...
+        raise BadInput(f"--weights imagenet: cannot download {IMAGENET_URL + name} ({error}); "
+                       "download it yourself and pass the file with --weights") from error
+
+
+def load_initial_weights(model, weights) -> None:
+    """Loads ``--weights`` by layer name; raises ``BadInput`` if the file does not fit.
+
+    Layers of another shape are tolerated only in the classification head
+    (a file trained with another class count, e.g. EfficientDet COCO), as
+    the original's ``skip_mismatch=True``.
+    """
+    path = imagenet_weights_path(model.config.phi) if weights == "imagenet" else weights
+    try:
+        report = load_weights(model, path, skip_mismatch=True, verbose=True)
+    except (WeightsMismatchError, ValueError, OSError) as error:
+        raise BadInput(f"--weights {weights}: {error}") from error
+    foreign = [name for name, _, _ in report.skipped if not str(name).startswith("class")]
+    if foreign:
+        raise BadInput(
+            f"--weights {weights} does not fit this model (phi {model.config.phi}, "
+            f"scale_subnet={model.config.scale_subnet}, norm={model.config.norm}): {len(foreign)} layers differ "
+            f"in shape, e.g. {foreign[:3]}; use weights of the same phi and heads")
+
+
+def freeze_backbone(model) -> int:
+    """Marks the EfficientNet layers (``stem_*``, ``block*``) not trainable; returns their count."""
+    count = 0
+    for layer in model.training.layers:
+        if layer.name.startswith(BACKBONE_PREFIXES):
+            layer.trainable = False
+            count += 1
+    return count
+
+
+def compile_model(model, generator, args) -> None:
+    """The model's own compile: the original's Adam (``--lr``, clipnorm 0.001) and losses (1 / 1 / 0.02).
+
+    The loss points are the generator's ((C, P, 3) per class, dataset units).
+    """
+    model.compile(optimizer=original_optimizer(args.lr),
+                  model_points=generator.get_all_3d_model_points_array_for_loss(),
+                  symmetric_loss=args.symmetric_loss, volume_weight=args.volume_weight,
+                  run_eagerly=bool(args.run_eagerly))

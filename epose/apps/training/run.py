@@ -1,0 +1,211 @@
+"""A training run: parse -> validate -> generators -> model -> compile -> callbacks -> fit.
+
+The run folder is ``--snapshot-path`` plus the dataset's run name
+(``object_NN``, ``occlusion``, ``nuscenes``, ``kitti``, as the original);
+``config.json`` there holds the model configuration (ModelConfig), the
+dataset and the training arguments, and ``epose.apps.runs.load_run_model``
+rebuilds the model from it. The callbacks write the rest
+(``epose.apps.training.callbacks``).
+
+Bad input (a missing dataset folder or weights file, an object id the
+dataset lacks, ``--batch-size 0``, an ``--image-size`` that is not a
+multiple of 128, incompatible weights, ...) ends with a message and exit
+code 2 (``EXIT_BAD_INPUT``), checked before any model is built where
+possible; a loss that becomes NaN or infinite stops training with exit
+code 3 (``EXIT_NAN``) and leaves the last good checkpoint in place.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import pathlib
+import sys
+
+import keras
+
+from epose.apps.runs import CHECKPOINT_DIR, CONFIG_FILE, RUN_FORMAT, RUN_VERSION, STATE_FILE, BadInput, read_state
+from epose.apps.training import network
+from epose.apps.training.callbacks import HISTORY_FILE, NaNLossError, create_callbacks, monitors
+from epose.apps.training.cli import ORIGINAL_STEPS, parse_args
+from epose.apps.training.distribute import create_strategy, is_chief, set_precision
+from epose.apps.training.resume import prepare_run_folder, restore_checkpoint
+from epose.core.files import write_atomically
+from generators import registry
+from generators.keras_dataset import StepDataset
+
+EXIT_OK, EXIT_BAD_INPUT, EXIT_NAN = 0, 2, 3
+
+
+@dataclasses.dataclass
+class TrainResult:
+    """What ``train`` did.
+
+    Attributes:
+        exit_code: 0, or ``EXIT_NAN`` when the loss became NaN.
+        run_dir: pathlib.Path of the run folder.
+        model: EfficientPose (training and prediction models).
+        history: {log key: [value per epoch run here]}.
+        initial_epoch: epochs finished before this call (resume).
+        message: what stopped the run, for a NaN stop.
+    """
+
+    exit_code: int
+    run_dir: pathlib.Path
+    model: object
+    history: dict
+    initial_epoch: int
+    message: str = ""
+
+
+# === Data ===
+
+
+def create_generators(args) -> dict:
+    """Training and evaluation generators of the arguments.
+
+    Returns:
+        dict ``train`` (augmented, shuffled) and ``validation`` (test split,
+        in order, no augmentation), the latter with the training split's
+        class priors where the dataset has no meshes. Raises
+        ``registry.DatasetError`` for a dataset that cannot be read.
+    """
+    # The built-in dataset's folder goes into args once, so config.json records it.
+    registry.resolve_dataset_path(args)
+    options = dict(phi=args.phi, image_size=args.image_size, batch_size=args.batch_size, points=args.loss_points,
+                   num_points=args.num_loss_points, scale_targets=args.scale_subnet, seed=args.seed)
+    train = registry.create_generator(
+        args, "train", shuffle=True, use_6dof_augmentation=not args.no_6dof_augmentation,
+        use_color_augmentation=not args.no_color_augmentation, **options)
+    if not registry.dataset_entry(args.dataset_type).has_meshes:
+        options["size_priors"] = train.size_priors_m
+    validation = registry.create_generator(args, "test", shuffle=False, use_6dof_augmentation=False,
+                                           use_color_augmentation=False, **options)
+    return {"train": train, "validation": validation}
+
+
+def _complete_arguments(args) -> None:
+    """Fills the defaults that depend on the dataset, and the seed, printing each."""
+    for name, value in registry.fill_defaults(args).items():
+        print(f"--{name.replace('_', '-')} not given: using {value}")
+    if args.seed is None:
+        args.seed = int.from_bytes(os.urandom(4), "little") & 0x7FFFFFFF
+
+
+def run_config(args, model, generator, chosen) -> dict:
+    """The ``config.json`` of a run (format ``RUN_FORMAT``)."""
+    path = registry.dataset_entry(args.dataset_type).dataset_path(args)
+    arguments = {k: v for k, v in vars(args).items() if k != "resume"}
+    return {
+        "format": RUN_FORMAT,
+        "version": RUN_VERSION,
+        "model": model.config.to_dict(),
+        "dataset": {"type": args.dataset_type, "path": str(pathlib.Path(path).resolve()) if path else None,
+                    "class_to_name": generator.class_to_name, "image_size": generator.image_size,
+                    "loss_points": args.loss_points, "translation_scale_norm": generator.translation_scale_norm},
+        "arguments": json.loads(json.dumps(arguments, default=str)),
+        "monitors": chosen,
+        "files": {"best": f"phi_{args.phi}_{args.dataset_type}_best_{chosen['best']}.h5",
+                  "state": f"{CHECKPOINT_DIR}/{STATE_FILE}", "history": HISTORY_FILE},
+    }
+
+
+def _data(args, synthetic):
+    """The generators, with ``--steps`` filled in; raises ``BadInput`` for an unusable dataset."""
+    print("Creating the generators ...", flush=True)
+    try:
+        generators = create_generators(args)
+    except registry.DatasetError as error:
+        raise BadInput(str(error)) from error
+    train_generator = generators["train"]
+    if args.steps is None:
+        args.steps = len(train_generator) if synthetic else ORIGINAL_STEPS
+        print(f"--steps not given: {args.steps} steps per epoch"
+              + (f" (one pass over the {train_generator.size()} training images)" if synthetic else ""))
+    if args.compute_val_loss and generators["validation"].size() == 0:
+        raise BadInput("--compute-val-loss needs validation images, but the evaluation split is empty")
+    return generators
+
+
+def _model(args, strategy, generator, run_dir, state):
+    """(model built, loaded, frozen and compiled in the strategy's scope, first epoch to run)."""
+    with strategy.scope():
+        model = network.create_model(args, generator)
+        if args.weights and state is None:
+            network.load_initial_weights(model, args.weights)
+        if args.freeze_backbone:
+            print(f"Froze {network.freeze_backbone(model)} backbone layers.")
+        network.compile_model(model, generator, args)
+        initial_epoch = 0 if state is None else restore_checkpoint(model, run_dir, state, args)
+    return model, initial_epoch
+
+
+def _fit(model, data, validation_generator, args, callbacks, run_dir, initial_epoch) -> TrainResult:
+    """Runs ``fit``; a NaN loss ends it with ``EXIT_NAN`` and a message naming the last good checkpoint."""
+    try:
+        history = model.training.fit(
+            data, epochs=args.epochs, initial_epoch=initial_epoch, verbose=1, callbacks=callbacks,
+            validation_data=validation_generator if args.compute_val_loss else None,
+        )
+    except NaNLossError as error:
+        last = read_state(run_dir)
+        where = (f"the last good checkpoint is {run_dir / CHECKPOINT_DIR / last['weights']} (after epoch "
+                 f"{last['epoch']}); continue with --resume {run_dir} --lr <smaller>") if last else \
+            "no epoch finished, so there is no checkpoint"
+        message = f"Training stopped: {error}; {where}."
+        print(message, file=sys.stderr)
+        return TrainResult(EXIT_NAN, run_dir, model, {}, initial_epoch, message)
+    return TrainResult(EXIT_OK, run_dir, model, dict(history.history), initial_epoch)
+
+
+def train(argv=None, extra_callbacks=()) -> TrainResult:
+    """Runs the whole training; ``main`` wraps it with exit codes.
+
+    Args:
+        argv: command-line arguments (without the program name); None: sys.argv.
+        extra_callbacks: further keras callbacks (tests), run after the others.
+    Returns:
+        TrainResult. Raises ``BadInput`` for bad input.
+    """
+    args = parse_args(argv)
+    _complete_arguments(args)
+    run_dir, state = prepare_run_folder(args)
+    print(f"Run folder: {run_dir}")
+
+    keras.utils.set_random_seed(args.seed)
+    strategy = create_strategy(args.strategy)
+    replicas = strategy.num_replicas_in_sync
+    if args.batch_size % replicas:
+        raise BadInput(f"--batch-size {args.batch_size} must be a multiple of the {replicas} replicas of "
+                       f"--strategy {args.strategy} (it is the global batch)")
+    policy = set_precision(args.mixed_precision)
+
+    synthetic = registry.dataset_entry(args.dataset_type).dataset_path(args) is None
+    generators = _data(args, synthetic)
+    train_generator, validation_generator = generators["train"], generators["validation"]
+    print(f"Building EfficientPose phi {args.phi} ({train_generator.num_classes()} classes, input "
+          f"{train_generator.image_size} px, {replicas} replica(s), {policy}) ...", flush=True)
+    model, initial_epoch = _model(args, strategy, train_generator, run_dir, state)
+
+    config = run_config(args, model, train_generator, monitors(args, validation_generator))
+    write_files = is_chief()
+    if write_files:
+        write_atomically(run_dir / CONFIG_FILE, json.dumps(config, indent=2, default=str))
+    callbacks = create_callbacks(model, validation_generator, args, run_dir, config, state, write_files)
+    callbacks += list(extra_callbacks)
+    if initial_epoch >= args.epochs:
+        print(f"{run_dir} finished {initial_epoch} epochs already (--epochs {args.epochs}); nothing to do.")
+        return TrainResult(EXIT_OK, run_dir, model, {}, initial_epoch)
+    data = StepDataset(train_generator, args.steps, epoch=initial_epoch, workers=max(args.workers, 1),
+                       use_multiprocessing=args.multiprocessing, max_queue_size=args.max_queue_size)
+    return _fit(model, data, validation_generator, args, callbacks, run_dir, initial_epoch)
+
+
+def main(argv=None) -> int:
+    """Entry point of ``train.py``; returns the exit code (0, 2 bad input, 3 NaN loss)."""
+    try:
+        return train(argv).exit_code
+    except BadInput as error:
+        print(f"train.py: error: {error}", file=sys.stderr)
+        return EXIT_BAD_INPUT

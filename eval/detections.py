@@ -1,0 +1,153 @@
+"""The detections of a prediction model, named, filtered and in original-image units.
+
+A prediction model takes ``[image (B, S, S, 3) float32, camera (B, 6)
+float32]`` and returns either the original EfficientPose's list ``[boxes (B,
+D, 4), scores (B, D), labels (B, D), rotations (B, D, 3), translations (B, D,
+3)]``, optionally followed by ``scalings (B, D, 3)``, or a dict with those
+keys. Boxes are x1, y1, x2, y2 in network-input pixels, rotations axis-angle
+/ pi, translations in dataset units; padding entries have score -1.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Mapping
+
+import numpy as np
+
+from epose.core.outputs import EVALUATION_SCORE_THRESHOLD, MAX_DETECTIONS, PREDICTION_OUTPUTS
+
+OUTPUT_NAMES = PREDICTION_OUTPUTS[:5]
+SCALINGS = PREDICTION_OUTPUTS[5]
+_EXPECTED = ("a list [boxes (B,D,4), scores (B,D), labels (B,D), rotations (B,D,3), translations (B,D,3)] "
+             f"optionally followed by scalings (B,D,3), or a dict with the keys {list(OUTPUT_NAMES)} "
+             f"and optionally {SCALINGS!r}")
+
+
+def filtered_model(prediction_model, score_threshold=EVALUATION_SCORE_THRESHOLD, max_detections=MAX_DETECTIONS):
+    """The model to run for detections down to ``score_threshold``.
+
+    A model with ``prediction_view`` (``efficientpose.build_efficientpose``'s)
+    gives a view sharing its weights whose detection filter keeps scores
+    down to ``score_threshold`` and ``max_detections`` per image. Any other
+    prediction model is returned as it is: its own filter then applies, so it
+    never yields detections its filter drops.
+    """
+    view = getattr(prediction_model, "prediction_view", None)
+    if callable(view):
+        return view(score_threshold=score_threshold, max_detections=max_detections)
+    return prediction_model
+
+
+def predict(model, image, camera):
+    """Runs a prediction model on one image: (S, S, 3) input, (6,) camera -> raw outputs (batch 1)."""
+    inputs = [image[None].astype(np.float32), camera[None].astype(np.float32)]
+    if hasattr(model, "predict_on_batch"):
+        return model.predict_on_batch(inputs)
+    return model(inputs)
+
+
+def _to_numpy(value):
+    if hasattr(value, "numpy"):
+        value = value.numpy()
+    return np.asarray(value)
+
+
+def _named(outputs) -> dict:
+    """{name: output} of a list or dict of outputs; "scalings" None when absent."""
+    if isinstance(outputs, Mapping):
+        missing = [name for name in OUTPUT_NAMES if name not in outputs]
+        if missing:
+            raise ValueError(
+                f"The prediction model's dict output lacks {missing} (it has {sorted(outputs)}); "
+                f"expected {_EXPECTED}."
+            )
+        named = {name: outputs[name] for name in OUTPUT_NAMES}
+        named[SCALINGS] = outputs.get(SCALINGS)
+        return named
+    if isinstance(outputs, (list, tuple)):
+        if len(outputs) not in (5, 6):
+            raise ValueError(f"The prediction model returned {len(outputs)} outputs; expected {_EXPECTED}.")
+        named = dict(zip(OUTPUT_NAMES, outputs[:5]))
+        named[SCALINGS] = outputs[5] if len(outputs) == 6 else None
+        return named
+    raise ValueError(f"The prediction model returned a {type(outputs).__name__}; expected {_EXPECTED}.")
+
+
+def _shapes_fit(arrays) -> bool:
+    boxes = arrays["boxes"]
+    if not (boxes.ndim == 3 and boxes.shape[2] == 4 and boxes.shape[0] >= 1):
+        return False
+    batch, count = boxes.shape[:2]
+    rotations, scalings = arrays["rotations"], arrays[SCALINGS]
+    return (arrays["scores"].shape == (batch, count) and arrays["labels"].shape == (batch, count)
+            and rotations.ndim == 3 and rotations.shape[:2] == (batch, count) and rotations.shape[2] >= 3
+            and arrays["translations"].shape == (batch, count, 3)
+            and (scalings is None or scalings.shape == (batch, count, 3)))
+
+
+def interpret_outputs(outputs) -> dict:
+    """Names the outputs of a prediction model, for the first batch entry.
+
+    Args:
+        outputs: list/tuple ``[boxes, scores, labels, rotations,
+            translations(, scalings)]`` or a dict with those keys.
+    Returns:
+        dict "boxes" (D, 4) network-input pixels, "scores" (D,), "labels"
+        (D,) int64, "rotations" (D, 3) axis-angle / pi, "translations" (D, 3)
+        dataset units, "scalings" (D, 3) or None.
+    """
+    arrays = {name: (None if value is None else _to_numpy(value)) for name, value in _named(outputs).items()}
+    if not _shapes_fit(arrays):
+        shapes = {name: (None if a is None else a.shape) for name, a in arrays.items()}
+        raise ValueError(f"The prediction model's outputs have shapes {shapes}; expected {_EXPECTED}.")
+    result = {name: arrays[name][0] for name in OUTPUT_NAMES}
+    result["rotations"] = result["rotations"][:, :3]
+    result["labels"] = result["labels"].astype(np.int64)
+    result[SCALINGS] = None if arrays[SCALINGS] is None else arrays[SCALINGS][0]
+    return result
+
+
+@dataclass
+class Detections:
+    """Detections of one image, kept above the score threshold, best first.
+
+    Attributes:
+        boxes: (D, 4) x1, y1, x2, y2 in original-image pixels.
+        scores: (D,). labels: (D,) int64.
+        axis_angle: (D, 3) rotations in radians.
+        translations: (D, 3) dataset units, camera frame.
+        scalings: (D, 3) per-axis factors of the prior, or None.
+    """
+
+    boxes: np.ndarray
+    scores: np.ndarray
+    labels: np.ndarray
+    axis_angle: np.ndarray
+    translations: np.ndarray
+    scalings: np.ndarray | None
+
+
+def select_detections(outputs: dict, image_scale, score_threshold=EVALUATION_SCORE_THRESHOLD,
+                      max_detections=MAX_DETECTIONS) -> Detections:
+    """Keeps detections with score > threshold (the original's rule), best first.
+
+    Args:
+        outputs: from ``interpret_outputs``.
+        image_scale: float. Resize factor of preprocessing (network-input
+            pixels per original pixel); boxes are divided by it.
+        score_threshold: float. max_detections: int.
+    """
+    scores = outputs["scores"].astype(np.float64)
+    keep = np.flatnonzero(scores > score_threshold)
+    keep = keep[np.argsort(-scores[keep], kind="stable")][:max_detections]
+    scalings = outputs[SCALINGS]
+    return Detections(
+        boxes=outputs["boxes"][keep].astype(np.float64) / float(image_scale),
+        scores=scores[keep],
+        labels=outputs["labels"][keep],
+        axis_angle=outputs["rotations"][keep].astype(np.float64) * math.pi,
+        translations=outputs["translations"][keep].astype(np.float64),
+        scalings=None if scalings is None else scalings[keep].astype(np.float64),
+    )

@@ -1,0 +1,173 @@
+"""The parts of evaluate(): the detection filter per purpose, detections, generator view, report, drawings.
+
+The model is a real keras.Model returning fixed detections through a score
+filter layer; a model with ``prediction_view`` gets a view at the evaluation
+threshold, as ``efficientpose.build_efficientpose``'s model does.
+"""
+
+import json
+import math
+
+import keras
+import numpy as np
+import pytest
+
+from epose.core import drawing, geometry
+from epose.core.outputs import EVALUATION_SCORE_THRESHOLD, MAX_DETECTIONS
+from eval.detections import filtered_model, interpret_outputs, select_detections
+from eval.evaluate import evaluate
+from eval.generator_view import Annotations, GeneratorView
+from eval.plots import GT_COLOR, draw_poses
+from eval.report import format_summary, write_report
+
+SIZE = 64  # network input = image side: preprocessing scale 1
+K = np.array([[500.0, 0.0, 32.0], [0.0, 500.0, 32.0], [0.0, 0.0, 1.0]])
+POINTS = geometry.cube_corners([40.0, 40.0, 40.0], order="canonical")  # mm
+GT_BOX = [10.0, 10.0, 40.0, 40.0]
+GT_T = [0.0, 0.0, 1000.0]
+# (box, score, label): the true pose at 0.3 (below the model's own 0.5 filter),
+# a miss elsewhere at 0.9, the true pose again at 0.04 (below evaluation's 0.05), padding.
+DETECTIONS = [(GT_BOX, 0.3, 0), ([45.0, 45.0, 60.0, 60.0], 0.9, 0), (GT_BOX, 0.04, 0), ([0.0] * 4, -1.0, -1)]
+
+
+class FixedDetections(keras.layers.Layer):
+    """The DETECTIONS for every image: [boxes, scores, labels, rotations, translations]."""
+
+    def call(self, image, camera):
+        count = len(DETECTIONS)
+        values = [np.array([d[0] for d in DETECTIONS], np.float32), np.array([d[1] for d in DETECTIONS], np.float32),
+                  np.array([d[2] for d in DETECTIONS], np.int32), np.zeros((count, 3), np.float32),
+                  np.tile(np.array(GT_T, np.float32), (count, 1))]
+        batch = keras.ops.shape(image)[0]
+        return [keras.ops.repeat(keras.ops.convert_to_tensor(v)[None], batch, axis=0) for v in values]
+
+
+class ScoreFilter(keras.layers.Layer):
+    """Marks detections with score <= threshold as padding (score -1, label -1)."""
+
+    def __init__(self, score_threshold, **kwargs):
+        super().__init__(**kwargs)
+        self.score_threshold = float(score_threshold)
+
+    def call(self, outputs):
+        boxes, scores, labels, rotations, translations = outputs
+        kept = scores > self.score_threshold
+        return [boxes, keras.ops.where(kept, scores, -1.0), keras.ops.where(kept, labels, -1), rotations, translations]
+
+
+class Detector(keras.Model):
+    """Fixed detections behind a 0.5 filter, with views at other thresholds sharing its layers."""
+
+    def __init__(self, score_threshold=0.5):
+        image, camera = keras.Input((SIZE, SIZE, 3)), keras.Input((6,))
+        source = FixedDetections()
+        super().__init__([image, camera], ScoreFilter(score_threshold)(source(image, camera)))
+        self.source = source
+        self.view_calls = []
+
+    def prediction_view(self, score_threshold=None, max_detections=None, nms_threshold=None):
+        self.view_calls.append((score_threshold, max_detections))
+        image, camera = self.inputs
+        return keras.Model([image, camera], ScoreFilter(score_threshold)(self.source(image, camera)))
+
+
+class OneImageGenerator:
+    """The required generator methods: one 64 x 64 image with one cube at 1 m."""
+
+    def size(self):
+        return 1
+
+    def num_classes(self):
+        return 1
+
+    def load_image(self, index):
+        return np.zeros((SIZE, SIZE, 3), np.uint8)
+
+    def load_camera_matrix(self, index):
+        return K.copy()
+
+    def load_annotations(self, index):
+        return {"labels": np.array([0]), "bboxes": np.array([GT_BOX]), "rotations": np.zeros((1, 3)),
+                "translations": np.array([GT_T])}
+
+    def get_models_3d_points_dict(self):
+        return {0: POINTS}
+
+
+@pytest.fixture(scope="module")
+def detector():
+    return Detector()
+
+
+def test_evaluate_sees_detections_below_the_models_own_filter(detector):
+    result = evaluate(detector, OneImageGenerator(), symmetric_classes=[])
+    assert detector.view_calls[-1] == (EVALUATION_SCORE_THRESHOLD, MAX_DETECTIONS)
+    overall = result["overall"]
+    # The 0.9 miss and the 0.3 hit count; the 0.04 one is under 0.05.
+    assert overall["num_detections"] == 2 and overall["num_matched"] == 1
+    assert overall["ADD"] == 1.0 and overall["mean_translation_error"] == pytest.approx(0.0, abs=1e-4)
+    assert overall["mAP"] == pytest.approx(0.5)  # a miss first, then the hit: precision 1/2 at recall 1
+    assert result["settings"]["score_threshold"] == EVALUATION_SCORE_THRESHOLD
+
+
+def test_a_plain_prediction_model_keeps_its_own_filter(detector):
+    plain = keras.Model(detector.inputs, detector.outputs)
+    assert filtered_model(plain, 0.05) is plain
+    overall = evaluate(plain, OneImageGenerator(), symmetric_classes=[])["overall"]
+    assert overall["num_detections"] == 1 and overall["num_matched"] == 0 and overall["ADD"] == 0.0
+
+
+def test_a_higher_evaluation_threshold_reaches_the_view(detector):
+    overall = evaluate(detector, OneImageGenerator(), score_threshold=0.5, symmetric_classes=[])["overall"]
+    assert detector.view_calls[-1] == (0.5, MAX_DETECTIONS)
+    assert overall["num_detections"] == 1 and overall["num_matched"] == 0
+
+
+def test_select_detections_hand_computed():
+    outputs = interpret_outputs([
+        np.array([[[0, 0, 10, 20], [2, 4, 6, 8], [1, 1, 2, 2]]], np.float32),
+        np.array([[0.2, 0.7, 0.05]], np.float32),
+        np.array([[1, 0, 2]]),
+        np.array([[[0.5, 0, 0], [0, 0.25, 0], [0, 0, 0]]], np.float32),
+        np.array([[[1, 2, 3], [4, 5, 6], [7, 8, 9]]], np.float32),
+    ])
+    kept = select_detections(outputs, image_scale=0.5, score_threshold=0.05, max_detections=2)
+    np.testing.assert_allclose(kept.scores, [0.7, 0.2], rtol=1e-6)  # 0.05 is not > 0.05
+    np.testing.assert_array_equal(kept.labels, [0, 1])
+    np.testing.assert_allclose(kept.boxes, [[4, 8, 12, 16], [0, 0, 20, 40]])  # divided by the scale
+    np.testing.assert_allclose(kept.axis_angle, [[0, math.pi / 4, 0], [math.pi / 2, 0, 0]], rtol=1e-6)
+    np.testing.assert_allclose(kept.translations, [[4, 5, 6], [1, 2, 3]])
+    assert kept.scalings is None
+    assert len(select_detections(outputs, 1.0, max_detections=1).scores) == 1
+
+
+def test_generator_view_fallbacks_give_the_canonical_bounding_cube_and_the_diameter(detector):
+    view = GeneratorView(OneImageGenerator(), detector, symmetric_classes=[])
+    np.testing.assert_allclose(view.cubes[0], POINTS)  # the points' bounding box, canonical order
+    assert view.diameters[0] == pytest.approx(40.0 * math.sqrt(3.0))
+    assert view.input_size == SIZE and view.translation_scale_norm == 1000.0
+    assert view.names == {0: "0"} and view.symmetric() == {0: False}
+
+
+def test_draw_poses_draws_the_ground_truth_cube_as_drawing_does():
+    image = np.zeros((SIZE, SIZE, 3), np.uint8)
+    gt = Annotations(labels=np.array([0]), boxes=np.array([GT_BOX]), axis_angle=np.zeros((1, 3)),
+                     translations=np.array([GT_T]), scales=None)
+    none = select_detections(interpret_outputs([np.zeros((1, 1, 4)), -np.ones((1, 1)), np.zeros((1, 1)),
+                                                np.zeros((1, 1, 3)), np.zeros((1, 1, 3))]), 1.0)
+    picture = draw_poses(image, K, gt, none, {0: POINTS})
+    expected = drawing.draw_posed_cube(np.zeros_like(image), POINTS, np.eye(3), GT_T, K, GT_COLOR)
+    np.testing.assert_array_equal(picture, expected)
+    assert picture.any() and picture.shape == image.shape and picture.dtype == np.uint8
+
+
+def test_report_is_strict_json_and_the_summary_has_a_row_per_class(tmp_path):
+    result = {"overall": {"ADD": 0.5, "mAP": float("nan"), "num_annotations": 2},
+              "per_class": {0: {"name": "ape", "ADD": np.float32(0.5), "num_annotations": np.int64(2),
+                                "curve": np.array([0.0, 1.0])}}}
+    write_report(result, tmp_path / "report.json")
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["overall"]["mAP"] is None and report["per_class"]["0"]["curve"] == [0.0, 1.0]
+    assert report["per_class"]["0"]["num_annotations"] == 2
+    rows = format_summary(result).splitlines()
+    assert rows[1].startswith("ape") and rows[2].startswith("overall") and "0.5000" in rows[2]
