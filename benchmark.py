@@ -6,6 +6,7 @@
     python benchmark.py generator    # data generator batches/s vs a training step
     python benchmark.py metrics      # ADD-S with a KD-tree vs brute force
     python benchmark.py synthetic    # synthetic renderer images/s
+    python benchmark.py learning     # held-out ADD(-S) after a training budget, from scratch
 """
 
 import sys
@@ -17,6 +18,7 @@ BENCHMARKS = {
     "generator": "benchmarks.bench_generator",
     "metrics": "benchmarks.bench_metrics",
     "synthetic": "benchmarks.bench_synthetic",
+    "learning": "benchmarks.bench_learning",
 }
 
 

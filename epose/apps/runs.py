@@ -105,18 +105,26 @@ def _read_json_object(path):
     return data
 
 
+def _run_config_of(folder):
+    """The ``config.json`` of ``folder`` or of the run folder above it (``RUN/checkpoints``), or None."""
+    for candidate in (folder, folder.parent):
+        if (candidate / CONFIG_FILE).is_file():
+            return candidate / CONFIG_FILE
+    return None
+
+
 def resolve_weights(weights):
     """(weights file, config.json path or None) of a weights file or a run folder.
 
     A run folder gives the best weights its ``config.json`` names; another
     folder the newest file matching ``WEIGHTS_PATTERNS``; a file gives
-    itself, with the ``config.json`` beside it if there is one.
+    itself, with the run's ``config.json`` beside it or one folder up (any
+    checkpoint in ``RUN/checkpoints`` belongs to the run).
     """
     path = pathlib.Path(weights)
     if not path.exists():
         raise BadInput(f"Weights {str(path)!r} do not exist.")
-    config = (path if path.is_dir() else path.parent) / CONFIG_FILE
-    config = config if config.is_file() else None
+    config = _run_config_of(path if path.is_dir() else path.parent)
     if not path.is_dir():
         return path, config
     if config is not None:

@@ -91,16 +91,20 @@ class BestCheckpoint(keras.callbacks.Callback):
         value = _finite(logs, self.monitor)
         if value is None:
             return
-        better = self.best is None or (value > self.best if self.mode == "max" else value < self.best)
+        # A tie goes to the later epoch: a metric that stays at 0 for the first
+        # epochs must not keep the untrained weights of epoch 1 as the best.
+        better = self.best is None or (value >= self.best if self.mode == "max" else value <= self.best)
         if not better:
             print(f"\nEpoch {epoch + 1}: {self.monitor} = {value:.4f}, best so far {self.best:.4f}")
             return
         previous, self.best = self.best, value
         if self.enabled:
             save_weights(self.model, self.path)
-        was = "" if previous is None else f" from {previous:.4f}"
-        print(f"\nEpoch {epoch + 1}: {self.monitor} improved{was} to {value:.4f}"
-              + (f", saved {self.path}" if self.enabled else ""))
+        if previous is not None and value == previous:
+            what = f"ties the best {value:.4f} (the later epoch is kept)"
+        else:
+            what = "improved" + ("" if previous is None else f" from {previous:.4f}") + f" to {value:.4f}"
+        print(f"\nEpoch {epoch + 1}: {self.monitor} {what}" + (f", saved {self.path}" if self.enabled else ""))
 
 
 class ResumableReduceLROnPlateau(keras.callbacks.ReduceLROnPlateau):
@@ -239,7 +243,8 @@ def create_callbacks(model, validation_generator, args, run_dir, config, state, 
                           best=best_state.get("value"), enabled=args.snapshots and write_files)
     plateau = ResumableReduceLROnPlateau(state=(state or {}).get("plateau"), monitor=chosen["plateau"],
                                          mode="min", verbose=1, **PLATEAU)
-    callbacks += [best, plateau]
+    # A schedule sets the rate itself; the plateau then only keeps its state for resume.
+    callbacks += [best, plateau] if args.lr_schedule == "plateau" else [best]
     if write_files:
         callbacks.append(keras.callbacks.CSVLogger(str(run_dir / HISTORY_FILE), append=state is not None))
     if tensorboard_dir:

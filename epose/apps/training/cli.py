@@ -17,18 +17,22 @@ import os
 import sys
 import time
 
+from efficientpose.losses import DEFAULT_LOSS_WEIGHTS
 from efficientpose.model import ORIGINAL_LEARNING_RATE
 from epose.apps.runs import BadInput
 from epose.apps.training.distribute import STRATEGIES
 from epose.apps.training.network import IMAGENET_NOTOP_SHA256
+from epose.apps.training.recipe import apply_recipe, given_options
 from epose.apps.training.resume import resumed_arguments
 from epose.core.outputs import INFERENCE_SCORE_THRESHOLD
 from generators.registry import (DATASET_USAGE, DATASETS, DatasetError, add_dataset_subcommands, check_dataset_path,
                                  dataset_entry)
 
 # The original's defaults that depend on nothing else.
+ORIGINAL_TRANSFORMATION_WEIGHT = DEFAULT_LOSS_WEIGHTS["transformation"]
 ORIGINAL_STEPS = 179 * 10  # ten passes over Linemod's ~179 training images per epoch
 ORIGINAL_EPOCHS = 500
+LR_SCHEDULES = ("plateau", "cosine")
 
 
 # === Value types ===
@@ -130,6 +134,14 @@ def _run_options(parser):
     parser.add_argument("--mixed-precision", action="store_true",
                         help="mixed precision (mixed_float16; for GPUs)")
     parser.add_argument("--seed", type=int, default=None, help="seed of weights, data order and augmentation")
+    parser.add_argument("--lr-schedule", choices=LR_SCHEDULES, default="plateau",
+                        help="plateau: --lr lowered when the evaluation stalls (original); cosine: linear "
+                             "warm-up to --lr over --warmup-steps, then cosine decay to 0 at the last step")
+    parser.add_argument("--warmup-steps", type=int, default=0,
+                        help="steps of the linear warm-up of --lr-schedule cosine (default 0)")
+    parser.add_argument("--transformation-weight", type=_positive_float, default=ORIGINAL_TRANSFORMATION_WEIGHT,
+                        help=f"weight of the transformation (pose) loss (default {ORIGINAL_TRANSFORMATION_WEIGHT:g}, "
+                             "the original's; classification and box losses weigh 1)")
     parser.add_argument("--run-eagerly", action="store_true", help="no tf.function (debugging; slow per step)")
 
 
@@ -154,7 +166,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     used, except those of ``resume.RESUME_OVERRIDES`` given on the command line.
     """
     parser = build_parser()
-    args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parser.parse_args(argv)
+    args.recipe = {}
     try:
         if args.resume is not None:
             if args.dataset_type is not None:
@@ -164,6 +178,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         elif args.dataset_type is None:
             raise BadInput(f"choose a dataset: {DATASET_USAGE} (or --resume RUN)")
         validate_args(args)
+        if args.resume is None and dataset_entry(args.dataset_type).dataset_path(args) is None:
+            args.recipe = apply_recipe(args, given_options(parser, argv))
     except (BadInput, DatasetError) as error:
         parser.error(str(error))
     return args
@@ -174,6 +190,10 @@ def validate_args(args) -> None:
     entry = dataset_entry(args.dataset_type)
     if args.loss_points is None:
         args.loss_points = entry.default_loss_points(args)
+    if args.warmup_steps < 0:
+        raise BadInput(f"--warmup-steps must be >= 0, got {args.warmup_steps}")
+    if args.warmup_steps and args.lr_schedule != "cosine":
+        raise BadInput("--warmup-steps applies to --lr-schedule cosine; add --lr-schedule cosine or drop it")
     if args.workers < 0:
         raise BadInput(f"--workers must be >= 0, got {args.workers}")
     if not 0.0 <= args.score_threshold <= 1.0:

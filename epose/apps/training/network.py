@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import keras
 
-from efficientpose.model import build_efficientpose, original_optimizer
+from efficientpose.losses import DEFAULT_LOSS_WEIGHTS
+from efficientpose.model import ORIGINAL_CLIPNORM, build_efficientpose, original_optimizer
+from efficientpose.schedules import WarmupCosine
 from efficientpose.weights import WeightsMismatchError, load_weights
 from epose.apps.runs import BadInput
 
@@ -70,12 +72,22 @@ def freeze_backbone(model) -> int:
     return count
 
 
+def optimizer_of(args):
+    """The original's Adam (clipnorm 0.001) at ``--lr``, or with ``--lr-schedule cosine`` a warm-up + cosine rate."""
+    if args.lr_schedule == "plateau":
+        return original_optimizer(args.lr)
+    total = args.epochs * args.steps
+    schedule = WarmupCosine(args.lr, total, warmup_steps=min(args.warmup_steps, total))
+    return keras.optimizers.Adam(learning_rate=schedule, clipnorm=ORIGINAL_CLIPNORM)
+
+
 def compile_model(model, generator, args) -> None:
-    """The model's own compile: the original's Adam (``--lr``, clipnorm 0.001) and losses (1 / 1 / 0.02).
+    """The model's own compile: Adam (``optimizer_of``) and the original's losses, weighted 1 / 1 / ``--transformation-weight``.
 
     The loss points are the generator's ((C, P, 3) per class, dataset units).
     """
-    model.compile(optimizer=original_optimizer(args.lr),
+    weights = dict(DEFAULT_LOSS_WEIGHTS, transformation=args.transformation_weight)
+    model.compile(optimizer=optimizer_of(args), loss_weights=weights,
                   model_points=generator.get_all_3d_model_points_array_for_loss(),
                   symmetric_loss=args.symmetric_loss, volume_weight=args.volume_weight,
                   run_eagerly=bool(args.run_eagerly))

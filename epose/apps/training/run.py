@@ -30,6 +30,7 @@ from epose.apps.training import network
 from epose.apps.training.callbacks import HISTORY_FILE, NaNLossError, create_callbacks, monitors
 from epose.apps.training.cli import ORIGINAL_STEPS, parse_args
 from epose.apps.training.distribute import create_strategy, is_chief, set_precision
+from epose.apps.training.recipe import warmup_steps
 from epose.apps.training.resume import prepare_run_folder, restore_checkpoint
 from epose.core.files import write_atomically
 from generators import registry
@@ -89,6 +90,12 @@ def _complete_arguments(args) -> None:
     """Fills the defaults that depend on the dataset, and the seed, printing each."""
     for name, value in registry.fill_defaults(args).items():
         print(f"--{name.replace('_', '-')} not given: using {value}")
+    if args.recipe:
+        chosen = ", ".join(f"--{name.replace('_', '-')}" + ("" if value is True else f" {value}")
+                           for name, value in args.recipe.items())
+        print(f"No dataset folder: training from random weights on the built-in synthetic data with the "
+              f"from-scratch recipe ({chosen}; see epose/apps/training/recipe.py). Give a dataset folder "
+              "for the original's settings.")
     if args.seed is None:
         args.seed = int.from_bytes(os.urandom(4), "little") & 0x7FFFFFFF
 
@@ -184,6 +191,8 @@ def train(argv=None, extra_callbacks=()) -> TrainResult:
     synthetic = registry.dataset_entry(args.dataset_type).dataset_path(args) is None
     generators = _data(args, synthetic)
     train_generator, validation_generator = generators["train"], generators["validation"]
+    if args.recipe and args.lr_schedule == "cosine" and args.warmup_steps == 0:
+        args.warmup_steps = warmup_steps(args.epochs, args.steps)
     print(f"Building EfficientPose phi {args.phi} ({train_generator.num_classes()} classes, input "
           f"{train_generator.image_size} px, {replicas} replica(s), {policy}) ...", flush=True)
     model, initial_epoch = _model(args, strategy, train_generator, run_dir, state)

@@ -1,0 +1,61 @@
+"""The recipe for training from random weights on the built-in synthetic data.
+
+The original's settings (512 px, batch 1, Adam 1e-4 on a plateau schedule,
+frozen BatchNorm) assume ImageNet weights and a GPU; from random weights on
+a CPU they learn no pose in hours. When ``train.py linemod`` is given no
+dataset folder, the options a user did not give take these values instead
+(``python benchmark.py learning`` measures what they reach); with a dataset
+folder the original's defaults stay.
+"""
+
+from __future__ import annotations
+
+# Option values by argparse destination; options given on the command line win.
+BUILT_IN_RECIPE = {
+    "image_size": 256,  # a multiple of 128; the object still covers ~40 px at Linemod distances
+    "batch_size": 4,
+    "lr": 1e-3,
+    "lr_schedule": "cosine",
+    # From random weights a frozen BatchNorm layer is a fixed identity, which
+    # leaves the backbone without any normalisation.
+    "no_freeze_bn": True,
+    "no_color_augmentation": True,
+    "epochs": 50,
+}
+# Share of all steps spent in the linear warm-up of the cosine schedule.
+WARMUP_FRACTION = 0.05
+
+
+def given_options(parser, argv) -> set:
+    """Destinations of the options that ``argv`` names (``--lr 1e-3`` or ``--lr=1e-3``)."""
+    given = set()
+    for action in parser._actions:
+        for option in action.option_strings:
+            if any(token == option or token.startswith(option + "=") for token in argv):
+                given.add(action.dest)
+    return given
+
+
+def apply_recipe(args, given) -> dict:
+    """Sets the recipe's values on ``args`` for the options not in ``given``; returns what it set."""
+    applied = {name: value for name, value in BUILT_IN_RECIPE.items() if name not in given}
+    for name, value in applied.items():
+        setattr(args, name, value)
+    return applied
+
+
+def warmup_steps(epochs, steps) -> int:
+    """Warm-up steps of a run of ``epochs`` x ``steps``: ``WARMUP_FRACTION`` of them, at least 1."""
+    return max(1, int(WARMUP_FRACTION * epochs * steps))
+
+
+def recipe_flags(exclude=("epochs",)) -> list:
+    """The recipe as ``train.py`` flags, without the options in ``exclude`` (and the warm-up,
+    which depends on the run's length)."""
+    flags = []
+    for name, value in BUILT_IN_RECIPE.items():
+        option = "--" + name.replace("_", "-")
+        if name in exclude:
+            continue
+        flags += [option] if value is True else [option, str(value)]
+    return flags

@@ -1,0 +1,82 @@
+"""Training options for learning from scratch: warm-up + cosine rate, pose-loss weight, best-checkpoint ties."""
+
+import json
+
+import numpy as np
+import pytest
+
+from efficientpose.schedules import WarmupCosine
+from epose.apps import runs
+from epose.apps.training import callbacks, cli
+
+
+def test_warmup_cosine_rises_linearly_then_decays_to_the_final_fraction():
+    schedule = WarmupCosine(1e-3, total_steps=110, warmup_steps=10, final_fraction=0.1)
+    rates = [float(schedule(step)) for step in (0, 4, 9, 10, 60, 110, 500)]
+    np.testing.assert_allclose(rates[:3], [1e-4, 5e-4, 1e-3], rtol=1e-6)
+    assert rates[3] == pytest.approx(1e-3)
+    assert rates[4] == pytest.approx(1e-3 * (0.1 + 0.9 * 0.5))  # half way through the decay
+    assert rates[5] == pytest.approx(1e-4) and rates[6] == pytest.approx(1e-4)
+    assert WarmupCosine.from_config(schedule.get_config()).get_config() == schedule.get_config()
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(peak=0.0, total_steps=10), "peak"),
+    (dict(peak=1e-3, total_steps=0), "total_steps"),
+    (dict(peak=1e-3, total_steps=10, warmup_steps=11), "warmup_steps"),
+])
+def test_warmup_cosine_refuses_bad_values(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        WarmupCosine(**kwargs)
+
+
+def test_cli_options_and_their_checks(tmp_path, capsys):
+    args = cli.parse_args(["--lr-schedule", "cosine", "--warmup-steps", "50", "--transformation-weight", "0.1",
+                           "--no-evaluation", "linemod", str(tmp_path)])
+    assert (args.lr_schedule, args.warmup_steps, args.transformation_weight) == ("cosine", 50, 0.1)
+    defaults = cli.parse_args(["linemod", str(tmp_path)])
+    assert (defaults.lr_schedule, defaults.warmup_steps, defaults.transformation_weight) == ("plateau", 0, 0.02)
+    with pytest.raises(SystemExit) as stop:
+        cli.parse_args(["--warmup-steps", "5", "linemod", str(tmp_path)])
+    assert stop.value.code == 2 and "--lr-schedule cosine" in capsys.readouterr().err
+
+
+def test_best_checkpoint_keeps_the_later_epoch_on_a_tie(monkeypatch):
+    saved = []
+    monkeypatch.setattr(callbacks, "save_weights", lambda model, path: saved.append(path))
+    best = callbacks.BestCheckpoint("best.h5", "ADD", "max")
+    for epoch, value in enumerate([0.0, 0.0, 0.2, 0.1, 0.2]):
+        best.on_epoch_end(epoch, {"ADD": value})
+    assert len(saved) == 4 and best.best == 0.2  # epochs 1, 2 (tie), 3, 5 (tie); not 4
+    lowest = callbacks.BestCheckpoint("best.h5", "loss", "min")
+    for epoch, value in enumerate([3.0, 2.0, 2.0, 2.5]):
+        lowest.on_epoch_end(epoch, {"loss": value})
+    assert len(saved) == 7 and lowest.best == 2.0
+
+
+def test_any_checkpoint_inside_a_run_folder_finds_the_runs_configuration(tmp_path):
+    run = tmp_path / "object_08"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps({"model": {"phi": 0, "num_classes": 1}}))
+    checkpoint = run / "checkpoints" / "epoch-0003.weights.h5"
+    checkpoint.write_bytes(b"")
+    assert runs.resolve_weights(checkpoint) == (checkpoint, run / "config.json")
+    assert runs.resolve_weights(run / "checkpoints") == (checkpoint, run / "config.json")
+    alone = tmp_path / "alone.h5"
+    alone.write_bytes(b"")
+    assert runs.resolve_weights(alone) == (alone, None)
+
+
+def test_the_built_in_data_trains_with_the_recipe_unless_an_option_is_given(tmp_path):
+    from epose.apps.training.recipe import BUILT_IN_RECIPE, recipe_flags, warmup_steps
+
+    built_in = cli.parse_args(["--lr=5e-4", "--batch-size", "2", "linemod"])
+    assert built_in.lr == 5e-4 and built_in.batch_size == 2  # given: kept
+    assert built_in.recipe == {k: v for k, v in BUILT_IN_RECIPE.items() if k not in ("lr", "batch_size")}
+    assert (built_in.image_size, built_in.lr_schedule, built_in.no_freeze_bn) == (256, "cosine", True)
+    with_folder = cli.parse_args(["linemod", str(tmp_path)])
+    assert with_folder.recipe == {} and with_folder.image_size is None and with_folder.lr == 1e-4
+    assert not with_folder.no_freeze_bn and with_folder.lr_schedule == "plateau"
+    assert recipe_flags(exclude=("image_size", "batch_size", "epochs")) == [
+        "--lr", "0.001", "--lr-schedule", "cosine", "--no-freeze-bn", "--no-color-augmentation"]
+    assert warmup_steps(50, 40) == 100 and warmup_steps(1, 2) == 1
