@@ -80,3 +80,45 @@ def test_the_built_in_data_trains_with_the_recipe_unless_an_option_is_given(tmp_
     assert recipe_flags(exclude=("image_size", "batch_size", "epochs")) == [
         "--lr", "0.001", "--lr-schedule", "cosine", "--no-freeze-bn", "--no-color-augmentation"]
     assert warmup_steps(50, 40) == 100 and warmup_steps(1, 2) == 1
+
+
+class _Batches:
+    """A generator's face as the recalibration reads it: len() and [index] -> ((image, camera), targets)."""
+
+    def __init__(self, images):
+        self.images = images
+
+    def __len__(self):
+        return len(self.images)
+
+    def __getitem__(self, index):
+        return (self.images[index], np.zeros((len(self.images[index]), 6), np.float32)), {}
+
+
+def test_batchnorm_recalibration_moves_stale_statistics_to_the_current_features():
+    import keras
+
+    from efficientpose.layers import BatchNormalization
+
+    image, camera = keras.Input((6, 6, 3)), keras.Input((6,))
+    features = keras.layers.Conv2D(4, 3, name="conv")(image)
+    norm = BatchNormalization(name="bn")
+    model = keras.Model([image, camera], [keras.layers.GlobalAveragePooling2D()(norm(features)), camera])
+    rng = np.random.default_rng(0)
+    images = [rng.normal(3.0, 2.0, (4, 6, 6, 3)).astype(np.float32) for _ in range(5)]
+    norm.moving_mean.assign(np.full(4, 50.0, np.float32))  # stale: far from any batch
+    norm.moving_variance.assign(np.full(4, 1e-3, np.float32))
+    recalibration = callbacks.BatchNormRecalibration(_Batches(images), batches=40, momentum=0.8)
+    recalibration.set_model(model)
+    recalibration.on_epoch_end(0)
+    conv = keras.Model(image, features)
+    values = np.concatenate([conv(x).numpy() for x in images])
+    np.testing.assert_allclose(norm.moving_mean.numpy(), values.mean((0, 1, 2)), atol=0.35)
+    np.testing.assert_allclose(norm.moving_variance.numpy(), values.var((0, 1, 2)), rtol=0.35)
+    assert norm.momentum == 0.99  # training keeps its own momentum
+    frozen = callbacks.BatchNormRecalibration(_Batches(images))
+    norm.trainable = False
+    frozen.set_model(model)
+    before = norm.moving_mean.numpy().copy()
+    frozen.on_epoch_end(0)  # frozen BatchNorm: nothing to do
+    np.testing.assert_array_equal(norm.moving_mean.numpy(), before)

@@ -33,6 +33,10 @@ from eval.callback import EvaluateCallback
 from generators.registry import dataset_entry
 
 HISTORY_FILE = "history.csv"
+# Forward passes and momentum of the BatchNorm recalibration before each
+# evaluation (0.8 ** 20: the statistics before it weigh about 1 %).
+RECALIBRATION_BATCHES = 20
+RECALIBRATION_MOMENTUM = 0.8
 TENSORBOARD_DIR = "logs"
 # ReduceLROnPlateau of the original (on the mean ADD(-S) distance).
 PLATEAU = dict(factor=0.5, patience=25, min_delta=1e-4, cooldown=0, min_lr=1e-7)
@@ -72,6 +76,63 @@ class NaNGuard(keras.callbacks.Callback):
         if loss is not None and not np.isfinite(float(loss)):
             raise NaNLossError(f"the training loss became {float(loss)} at epoch {self.epoch + 1}, "
                                f"batch {batch + 1}")
+
+
+class BatchNormRecalibration(keras.callbacks.Callback):
+    """Re-estimates the moving statistics of trained BatchNormalization layers before each evaluation.
+
+    A BatchNormalization layer evaluates with moving averages of its batch
+    statistics (momentum 0.99: the last ~100 steps). While the weights still
+    change fast, as when training from random weights, those averages lag
+    behind the network and inference sees other features than training:
+    the scores then stay at the class prior and no detection passes the
+    filter. At the end of each epoch this runs ``batches`` training batches
+    forward in training mode (no gradient step) with a short momentum, so the
+    averages describe the current weights; the evaluation and the best
+    checkpoint then see them.
+
+    Args:
+        generator: the training generator (its batches are read, not consumed).
+        batches: int >= 1. Forward passes per recalibration.
+        momentum: float in [0, 1). Momentum of the moving averages during
+            the recalibration (0.8: the last batches dominate).
+    """
+
+    def __init__(self, generator, batches=RECALIBRATION_BATCHES, momentum=RECALIBRATION_MOMENTUM):
+        super().__init__()
+        self.generator, self.batches, self.momentum = generator, int(batches), float(momentum)
+        self._forward = None
+
+    def _layers(self):
+        return [layer for layer in self.model._flatten_layers()
+                if isinstance(layer, keras.layers.BatchNormalization) and layer.trainable]
+
+    def _forward_function(self, layers):
+        import tensorflow as tf
+
+        # Traced once with the recalibration momentum; training keeps its own traced step.
+        saved = [layer.momentum for layer in layers]
+        for layer in layers:
+            layer.momentum = self.momentum
+        model = self.model
+        function = tf.function(lambda image, camera: model([image, camera], training=True))
+        function.get_concrete_function(*self._batch(0))
+        for layer, momentum in zip(layers, saved):
+            layer.momentum = momentum
+        return function
+
+    def _batch(self, index):
+        inputs, _ = self.generator[index % len(self.generator)]
+        return tuple(np.asarray(x, np.float32) for x in inputs)
+
+    def on_epoch_end(self, epoch, logs=None):
+        layers = self._layers()
+        if not layers:
+            return
+        if self._forward is None:
+            self._forward = self._forward_function(layers)
+        for index in range(self.batches):
+            self._forward(*self._batch(index))
 
 
 class BestCheckpoint(keras.callbacks.Callback):
@@ -225,10 +286,11 @@ def _evaluation(model, validation_generator, args, tensorboard_dir):
                             verbose=1, save_path=save_path)
 
 
-def create_callbacks(model, validation_generator, args, run_dir, config, state, write_files=True) -> list:
+def create_callbacks(model, validation_generator, args, run_dir, config, state, write_files=True,
+                     train_generator=None) -> list:
     """The training callbacks, in the order they must run at the end of an epoch.
 
-    NaN guard -> evaluation (adds ADD, ADD-S, ADD(-S), ... to the logs) ->
+    NaN guard -> BatchNorm recalibration (trained BatchNorm only) -> evaluation (adds ADD, ADD-S, ADD(-S), ... to the logs) ->
     best checkpoint -> ReduceLROnPlateau -> history CSV -> TensorBoard ->
     resume checkpoint (which records the others' state).
     """
@@ -236,6 +298,8 @@ def create_callbacks(model, validation_generator, args, run_dir, config, state, 
     chosen = config["monitors"]
     tensorboard_dir = _tensorboard_dir(args, run_dir, write_files)
     callbacks = [NaNGuard()]
+    if args.no_freeze_bn and train_generator is not None:
+        callbacks.append(BatchNormRecalibration(train_generator))
     if args.evaluation:
         callbacks.append(_evaluation(model, validation_generator, args, tensorboard_dir))
     best_state = (state or {}).get("best") or {}

@@ -201,7 +201,8 @@ def train(argv=None, extra_callbacks=()) -> TrainResult:
     write_files = is_chief()
     if write_files:
         write_atomically(run_dir / CONFIG_FILE, json.dumps(config, indent=2, default=str))
-    callbacks = create_callbacks(model, validation_generator, args, run_dir, config, state, write_files)
+    callbacks = create_callbacks(model, validation_generator, args, run_dir, config, state, write_files,
+                                 train_generator=train_generator)
     callbacks += list(extra_callbacks)
     if initial_epoch >= args.epochs:
         print(f"{run_dir} finished {initial_epoch} epochs already (--epochs {args.epochs}); nothing to do.")
