@@ -20,7 +20,7 @@ BUILT_IN_RECIPE = {
     # leaves the backbone without any normalisation.
     "no_freeze_bn": True,
     "no_color_augmentation": True,
-    "epochs": 50,
+    "epochs": 60,  # about the learning benchmark's default budget on a CPU (docs/RESULTS.md)
 }
 # Share of all steps spent in the linear warm-up of the cosine schedule.
 WARMUP_FRACTION = 0.05
