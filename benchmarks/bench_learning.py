@@ -31,6 +31,9 @@ import sys
 import tempfile
 import time
 
+import keras
+
+from epose.apps.training import train
 from epose.apps.training.recipe import recipe_flags, warmup_steps
 
 PROTOCOLS = {
@@ -65,34 +68,29 @@ def dataset(out: pathlib.Path, protocol: dict, seed: int) -> pathlib.Path:
     return path
 
 
-def _callbacks():
-    import keras
+class Clock(keras.callbacks.Callback):
+    """Training time (evaluation and the first, tracing step excluded), the budget stop and the curve."""
 
-    class Clock(keras.callbacks.Callback):
-        """Training time (evaluation and the first, tracing step excluded), the budget stop and the curve."""
+    def __init__(self, budget_s=math.inf):
+        super().__init__()
+        self.budget_s, self.train_s, self.steps, self.step_s, self.curve = budget_s, 0.0, 0, [], []
 
-        def __init__(self, budget_s=math.inf):
-            super().__init__()
-            self.budget_s, self.train_s, self.steps, self.step_s, self.curve = budget_s, 0.0, 0, [], []
+    def on_train_batch_begin(self, batch, logs=None):
+        self.began = time.perf_counter()
 
-        def on_train_batch_begin(self, batch, logs=None):
-            self.began = time.perf_counter()
+    def on_train_batch_end(self, batch, logs=None):
+        seconds = time.perf_counter() - self.began
+        self.step_s.append(seconds)
+        self.steps += 1
+        # The first step traces the graph: compile time, not training time.
+        self.train_s += seconds if self.steps > 1 else 0.0
+        if self.train_s >= self.budget_s:
+            self.model.stop_training = True
 
-        def on_train_batch_end(self, batch, logs=None):
-            seconds = time.perf_counter() - self.began
-            self.step_s.append(seconds)
-            self.steps += 1
-            # The first step traces the graph: compile time, not training time.
-            self.train_s += seconds if self.steps > 1 else 0.0
-            if self.train_s >= self.budget_s:
-                self.model.stop_training = True
-
-        def on_epoch_end(self, epoch, logs=None):
-            if logs and "ADD(-S)" in logs:
-                self.curve.append([self.steps, float(logs["ADD(-S)"]), round(self.train_s / 60.0, 2)])
-            self.last_logs = dict(logs or {})
-
-    return Clock
+    def on_epoch_end(self, epoch, logs=None):
+        if logs and "ADD(-S)" in logs:
+            self.curve.append([self.steps, float(logs["ADD(-S)"]), round(self.train_s / 60.0, 2)])
+        self.last_logs = dict(logs or {})
 
 
 def _argv(flags, protocol, data, seed, epochs, steps, run_dir):
@@ -104,9 +102,7 @@ def _argv(flags, protocol, data, seed, epochs, steps, run_dir):
 
 def step_seconds(flags, protocol, data, seed) -> float:
     """Median seconds of a training step of this variant, after its first (traced) steps."""
-    from epose.apps.training import train
-
-    clock = _callbacks()()
+    clock = Clock()
     with tempfile.TemporaryDirectory(prefix="bench-learning-probe-") as work:
         argv = _argv(flags + ["--no-evaluation", "--no-snapshots"], protocol, data, seed, 1, PROBE_STEPS, work)
         train(argv, extra_callbacks=[clock])
@@ -134,10 +130,6 @@ def _figures(logs, clock, minutes) -> dict:
 
 def run_variant(name, protocol, data, seed, minutes, out) -> dict:
     """Probes the step time, trains for the budget, returns the held-out figures."""
-    import keras
-
-    from epose.apps.training import train
-
     flags = VARIANTS[name]["flags"]
     probe = step_seconds(flags, protocol, data, seed)
     gc.collect()
@@ -150,7 +142,7 @@ def run_variant(name, protocol, data, seed, minutes, out) -> dict:
     argv = _argv(flags, protocol, data, seed, epochs, steps_per_epoch, out / "runs" / name)
     print(f"[{name}] step {probe:.2f} s -> {epochs} epochs x {steps_per_epoch} steps: "
           f"{shlex.join(['python', 'train.py', *argv])}", flush=True)
-    clock = _callbacks()(budget_s=minutes * 60.0)
+    clock = Clock(budget_s=minutes * 60.0)
     result = train(argv, extra_callbacks=[clock])
     figures = _figures(clock.last_logs, clock, minutes)
     figures.update(command=shlex.join(["python", "train.py", *argv]), probe_step_seconds=round(probe, 3),

@@ -21,6 +21,14 @@ def tiny_model(score_threshold=0.3, seed=0):
     return model
 
 
+def tiny_inputs(seed):
+    """A batch of 2: (2, SIZE, SIZE, 3) standard-normal images and their (2, 6) camera vectors."""
+    rng = np.random.default_rng(seed)
+    image = rng.standard_normal((2, SIZE, SIZE, 3)).astype(np.float32)
+    camera = np.array([[FX, FY, CX, CY, 1000.0, 0.2], [FX, FY, CX, CY, 1000.0, 0.25]], np.float32)
+    return image, camera
+
+
 def camera_matrix():
     """(3, 3) Linemod intrinsics, pixels."""
     return np.array([[FX, 0.0, CX], [0.0, FY, CY], [0.0, 0.0, 1.0]])

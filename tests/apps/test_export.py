@@ -10,7 +10,7 @@ import pytest
 from epose.apps import detection_filter, export, export_graph, export_writers
 from epose.apps.runtime import ExportedModel
 from epose.core.outputs import PREDICTION_OUTPUTS
-from tests._inference_fixture import CX, CY, FX, FY, NUM_CLASSES, SIZE, camera_matrix, tiny_model, write_images
+from tests._inference_fixture import CX, CY, FX, FY, NUM_CLASSES, SIZE, camera_matrix, tiny_inputs, tiny_model, write_images
 
 ONNX_MISSING = [m for m in ("onnx", "onnxruntime", "tf2onnx") if importlib.util.find_spec(m) is None]
 needs_onnx = pytest.mark.skipif(bool(ONNX_MISSING), reason=f"not installed: {ONNX_MISSING} (pip install -e .[export])")
@@ -23,10 +23,7 @@ def model():
 
 @pytest.fixture(scope="module")
 def inputs():
-    rng = np.random.default_rng(3)
-    image = rng.standard_normal((2, SIZE, SIZE, 3)).astype(np.float32)
-    camera = np.array([[FX, FY, CX, CY, 1000.0, 0.2], [FX, FY, CX, CY, 1000.0, 0.25]], np.float32)
-    return image, camera
+    return tiny_inputs(3)
 
 
 def assert_parity(outputs, reference):

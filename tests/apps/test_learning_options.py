@@ -122,3 +122,18 @@ def test_batchnorm_recalibration_moves_stale_statistics_to_the_current_features(
     before = norm.moving_mean.numpy().copy()
     frozen.on_epoch_end(0)  # frozen BatchNorm: nothing to do
     np.testing.assert_array_equal(norm.moving_mean.numpy(), before)
+
+
+def test_resuming_a_run_folder_older_than_the_new_options_takes_their_defaults(tmp_path):
+    from epose.apps.training import resume
+
+    run = tmp_path / "object_8"
+    run.mkdir()
+    saved = vars(cli.parse_args(["linemod", str(tmp_path)]))
+    for newer in ("lr_schedule", "warmup_steps", "transformation_weight", "recipe"):
+        saved.pop(newer)
+    (run / "config.json").write_text(json.dumps({"format": runs.RUN_FORMAT, "model": {}, "arguments": saved}))
+    parser = cli.build_parser()
+    args = resume.resumed_arguments(parser.parse_args(["--resume", str(run)]), parser)
+    assert (args.lr_schedule, args.warmup_steps, args.transformation_weight, args.recipe) == ("plateau", 0, 0.02, {})
+    assert args.lr == saved["lr"] and args.dataset_type == "linemod"

@@ -20,7 +20,7 @@ from efficientpose.model import ORIGINAL_CLIPNORM, ORIGINAL_LEARNING_RATE
 from epose.core.anchors import num_anchors_for_size
 from epose.core.geometry import cube_corners
 from epose.core.outputs import EVALUATION_SCORE_THRESHOLD, INFERENCE_SCORE_THRESHOLD, PREDICTION_OUTPUTS
-from tests._inference_fixture import CX, CY, FX, FY, NUM_CLASSES, SIZE, tiny_model
+from tests._inference_fixture import NUM_CLASSES, SIZE, tiny_inputs, tiny_model
 
 POINTS = np.stack([cube_corners([50.0, 60.0, 70.0], order="canonical"),
                    cube_corners([90.0, 40.0, 30.0], order="canonical")]).astype(np.float32)
@@ -34,10 +34,7 @@ def model():
 
 @pytest.fixture(scope="module")
 def inputs():
-    rng = np.random.default_rng(4)
-    image = rng.standard_normal((2, SIZE, SIZE, 3)).astype(np.float32)
-    camera = np.array([[FX, FY, CX, CY, 1000.0, 0.2], [FX, FY, CX, CY, 1000.0, 0.25]], np.float32)
-    return image, camera
+    return tiny_inputs(4)
 
 
 def _count(scores):

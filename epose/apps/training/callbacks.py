@@ -25,6 +25,7 @@ import time
 
 import keras
 import numpy as np
+import tensorflow as tf
 
 from efficientpose.weights import save_weights
 from epose.apps.runs import CHECKPOINT_DIR, STATE_FILE, read_state
@@ -107,20 +108,6 @@ class BatchNormRecalibration(keras.callbacks.Callback):
         return [layer for layer in self.model._flatten_layers()
                 if isinstance(layer, keras.layers.BatchNormalization) and layer.trainable]
 
-    def _forward_function(self, layers):
-        import tensorflow as tf
-
-        # Traced once with the recalibration momentum; training keeps its own traced step.
-        saved = [layer.momentum for layer in layers]
-        for layer in layers:
-            layer.momentum = self.momentum
-        model = self.model
-        function = tf.function(lambda image, camera: model([image, camera], training=True))
-        function.get_concrete_function(*self._batch(0))
-        for layer, momentum in zip(layers, saved):
-            layer.momentum = momentum
-        return function
-
     def _batch(self, index):
         inputs, _ = self.generator[index % len(self.generator)]
         return tuple(np.asarray(x, np.float32) for x in inputs)
@@ -130,9 +117,19 @@ class BatchNormRecalibration(keras.callbacks.Callback):
         if not layers:
             return
         if self._forward is None:
-            self._forward = self._forward_function(layers)
-        for index in range(self.batches):
-            self._forward(*self._batch(index))
+            model = self.model
+            self._forward = tf.function(lambda image, camera: model([image, camera], training=True))
+        # The momentum is read when the function is traced (its first call);
+        # training's own step was traced with the layers' momentum and keeps it.
+        saved = [layer.momentum for layer in layers]
+        for layer in layers:
+            layer.momentum = self.momentum
+        try:
+            for index in range(self.batches):
+                self._forward(*self._batch(index))
+        finally:
+            for layer, momentum in zip(layers, saved):
+                layer.momentum = momentum
 
 
 class BestCheckpoint(keras.callbacks.Callback):

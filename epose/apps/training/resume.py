@@ -28,7 +28,7 @@ def resumed_arguments(args, parser) -> argparse.Namespace:
     saved = read_run_config(args.resume)
     defaults = {action.dest: action.default for action in parser._actions if action.dest != "help"}
     # Options newer than the run's config.json take their defaults.
-    merged = {**defaults, **saved["arguments"]}
+    merged = {**defaults, "recipe": {}, **saved["arguments"]}
     for name in RESUME_OVERRIDES:
         value = getattr(args, name)
         if value != defaults.get(name):
@@ -68,7 +68,7 @@ def restore_checkpoint(model, run_dir, state, args) -> int:
     if iterations != state["iterations"]:
         raise BadInput(f"{path} holds optimizer iteration {iterations}, but {STATE_FILE} says "
                        f"{state['iterations']}: the optimizer state did not load (another configuration?)")
-    if getattr(args, "lr_schedule", "plateau") != "plateau":
+    if args.lr_schedule != "plateau":
         # The schedule computes the rate from the restored iteration count.
         print(f"Resumed {run_dir} after epoch {state['epoch']} (optimizer iteration {iterations}, "
               f"--lr-schedule {args.lr_schedule}).")

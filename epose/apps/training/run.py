@@ -90,7 +90,7 @@ def _complete_arguments(args) -> None:
     """Fills the defaults that depend on the dataset, and the seed, printing each."""
     for name, value in registry.fill_defaults(args).items():
         print(f"--{name.replace('_', '-')} not given: using {value}")
-    if args.recipe:
+    if args.recipe and args.resume is None:
         chosen = ", ".join(f"--{name.replace('_', '-')}" + ("" if value is True else f" {value}")
                            for name, value in args.recipe.items())
         print(f"No dataset folder: training from random weights on the built-in synthetic data with the "
