@@ -57,18 +57,22 @@ DROP_RULES = ("dontcare", "class", "difficulty", "behind_camera")
 
 # === Files ===
 
-def parse_label_line(line, path="<string>", line_number=1):
+def parse_label_line(line, path="<string>", line_number=1, require_score=False):
     """One KITTI label line -> dict (see the module doc for units).
 
+    Args:
+        require_score: a detection result line, which must carry the 16th
+            (score) field.
     Raises:
         ValueError: naming ``path`` and ``line_number`` when the line has not
-            15 or 16 fields or a number does not parse.
+            15 or 16 fields (16 with ``require_score``) or a number does not parse.
     """
     fields = line.split()
-    if len(fields) not in (15, 16):
+    if len(fields) not in ((16,) if require_score else (15, 16)):
+        expected = "16 fields (the 16th the score)" if require_score else "15 fields (16 with a score)"
         raise ValueError(
-            f"{path}, line {line_number}: a KITTI label line has 15 fields (16 with a score), "
-            f"got {len(fields)}: {line.strip()!r}"
+            f"{path}, line {line_number}: a KITTI {'detection' if require_score else 'label'} line has "
+            f"{expected}, got {len(fields)}: {line.strip()!r}"
         )
     try:
         values = [float(v) for v in fields[1:]]
@@ -87,9 +91,12 @@ def parse_label_line(line, path="<string>", line_number=1):
     }
 
 
-def read_label_file(path):
+def read_label_file(path, require_score=False):
     """All objects of a label_2 (or detection result) file, as arrays.
 
+    Args:
+        path: the file.
+        require_score: a detection result file: every line needs a score.
     Returns:
         dict with ``name`` (N,) str, ``truncated`` (N,), ``occluded`` (N,)
         int, ``alpha`` (N,), ``bbox`` (N, 4) pixels, ``dimensions`` (N, 3)
@@ -105,7 +112,7 @@ def read_label_file(path):
     with open(path, encoding="utf-8") as handle:
         for number, line in enumerate(handle, start=1):
             if line.strip():
-                objects.append(parse_label_line(line, path, number))
+                objects.append(parse_label_line(line, path, number, require_score))
     return stack_objects(objects)
 
 

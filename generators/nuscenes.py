@@ -18,10 +18,23 @@ The pure part of this module turns the nuScenes tables (read by
    ``visibility``     visibility token below ``min_visibility`` ("1".."4" =
                       v0-40, v40-60, v60-80, v80-100; default "2"),
    ``num_points``     ``num_lidar_pts + num_radar_pts < min_points`` (default 1),
-   ``behind_camera``  a cube corner at depth <= ``min_depth`` (0.1 m, as the
-                      devkit's ``box_in_image``),
-   ``outside_image``  less than ``min_inside_fraction`` (default 0.5) of the
-                      2D box of the projected corners lies inside the image.
+   ``behind_camera``  a cube corner at depth <= ``min_depth`` (0.1 m),
+   ``outside_image``  the in-image rule ``box_visibility`` fails.
+
+   The last two rules are the devkit's ``box_in_image`` with its
+   ``BoxVisibility`` levels, by name (``BOX_VISIBILITY_LEVELS``):
+
+   ``"any"``   (default, the devkit's default) every corner deeper than
+               ``min_depth`` and at least one corner *seen*: projected
+               strictly inside the image (0 < u < width, 0 < v < height)
+               and deeper than 1 m;
+   ``"all"``   every corner deeper than ``min_depth`` and every corner seen;
+   ``"none"``  no test at all (boxes behind the camera or beside the image
+               are kept; the batch filter of ``generators.common`` later
+               drops those whose clipped 2D box is empty);
+   ``"area"``  every corner deeper than ``min_depth`` and at least
+               ``min_inside_fraction`` (default 0.5) of the 2D box of the
+               projected corners inside the image (this project's rule).
 
    Counts are over (image, box) pairs: a box of a sample is tested once per
    camera image of that sample.
@@ -59,6 +72,14 @@ from generators.nuscenes_tables import CAMERAS, load_tables, scenes_of_split
 # Filter rules, in the order they are applied.
 DROP_RULES = ("class", "visibility", "num_points", "behind_camera", "outside_image")
 
+# In-image rules: the devkit's BoxVisibility levels (ANY, ALL, NONE) by
+# name, then this project's share-of-area rule (module docstring).
+BOX_VISIBILITY_LEVELS = ("any", "all", "none", "area")
+
+# A corner is seen when it projects inside the image from farther than this
+# (metres; the devkit's box_in_image).
+SEEN_CORNER_MIN_DEPTH = 1.0
+
 
 def detection_name(category_name):
     """Detection class of a general category name, or None when it has none."""
@@ -90,16 +111,23 @@ class VisibilityFilter:
         min_depth: float. Every cube corner must be farther than this in
             front of the camera, metres.
         min_inside_fraction: float in [0, 1]. Lowest share of the projected
-            cube's 2D box inside the image.
+            cube's 2D box inside the image (``box_visibility="area"`` only).
+        box_visibility: str. In-image rule, one of ``BOX_VISIBILITY_LEVELS``
+            (default ``"any"``, the devkit's).
     """
 
     min_visibility: str = "2"
     min_points: int = 1
     min_depth: float = 0.1
     min_inside_fraction: float = 0.5
+    box_visibility: str = "any"
 
     def __post_init__(self):
         object.__setattr__(self, "min_visibility", visibility_token(self.min_visibility))
+        if self.box_visibility not in BOX_VISIBILITY_LEVELS:
+            raise ValueError(
+                f"Unknown box_visibility {self.box_visibility!r}; use one of {list(BOX_VISIBILITY_LEVELS)}."
+            )
         if int(self.min_points) != self.min_points or self.min_points < 0:
             raise ValueError(f"min_points must be an integer >= 0, got {self.min_points!r}.")
         if not self.min_depth >= 0:
@@ -135,6 +163,75 @@ def boxes_to_camera(translations, rotations, ego_pose, calibrated_sensor):
     return {"rotation": R, "translation": t}
 
 
+def boxes_to_global(rotations, translations, ego_pose, calibrated_sensor):
+    """Moves camera-frame boxes into the global frame: sensor -> ego -> global.
+
+    The inverse of ``boxes_to_camera``.
+
+    Args:
+        rotations: (N, 3, 3) box frame -> camera frame.
+        translations: (N, 3) box centres in the camera frame, metres.
+        ego_pose, calibrated_sensor: the image's records (as ``boxes_to_camera``).
+    Returns:
+        dict with ``rotation`` (N, 3, 3) box frame -> global frame and
+        ``translation`` (N, 3) box centres in the global frame, metres.
+    """
+    R = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
+    t = np.asarray(translations, dtype=np.float64).reshape(-1, 3)
+    for record in (calibrated_sensor, ego_pose):
+        frame_rotation, frame_translation = pose_of(record)
+        R, t = frame_rotation @ R, t @ frame_rotation.T + frame_translation
+    return {"rotation": R, "translation": t}
+
+
+# === In-image rule ===
+
+def box_in_image(corners_camera, camera_matrix, image_size, box_visibility="any", min_depth=0.1,
+                 min_inside_fraction=0.5):
+    """Whether a camera sees each cube, by the in-image rule ``box_visibility``.
+
+    For ``"any"``, ``"all"`` and ``"none"``, ``in_front & in_image`` is the
+    devkit's ``box_in_image`` with ``BoxVisibility.ANY`` / ``ALL`` / ``NONE``
+    (module docstring); ``"area"`` is this project's share-of-area rule.
+
+    Args:
+        corners_camera: (N, 8, 3) cube corners in the camera frame, metres.
+        camera_matrix: (3, 3) intrinsics K, pixels.
+        image_size: (width, height), pixels.
+        box_visibility: str, one of ``BOX_VISIBILITY_LEVELS``.
+        min_depth: float. Every corner must be deeper than this, metres
+            (not for ``"none"``).
+        min_inside_fraction: float. Lowest share of the projected corners' 2D
+            box inside the image (``"area"`` only).
+    Returns:
+        dict with ``in_front`` (N,) bool (every corner deeper than
+        ``min_depth``; all True for ``"none"``), ``in_image`` (N,) bool (the
+        image part of the rule; all True for ``"none"``), ``seen_corners``
+        (N, 8) bool (projected strictly inside the image from deeper than
+        ``SEEN_CORNER_MIN_DEPTH``) and ``projection`` (the dict of
+        ``geometry.project_cubes``).
+    """
+    if box_visibility not in BOX_VISIBILITY_LEVELS:
+        raise ValueError(f"Unknown box_visibility {box_visibility!r}; use one of {list(BOX_VISIBILITY_LEVELS)}.")
+    corners = np.asarray(corners_camera, dtype=np.float64).reshape(-1, 8, 3)
+    projection = geometry.project_cubes(corners, camera_matrix, image_size, min_depth)
+    width, height = image_size
+    u, v = projection["corners_2d"][..., 0], projection["corners_2d"][..., 1]
+    with np.errstate(invalid="ignore"):  # corners at depth 0 project to NaN: not seen
+        seen = (u > 0) & (u < width) & (v > 0) & (v < height) & (corners[..., 2] > SEEN_CORNER_MIN_DEPTH)
+    everything = np.ones(len(corners), dtype=bool)
+    in_image = {
+        "any": seen.any(axis=1),
+        "all": seen.all(axis=1),
+        "none": everything,
+        "area": projection["inside_fraction"] >= min_inside_fraction,
+    }[box_visibility]
+    in_front = everything if box_visibility == "none" else projection["in_front"]
+    return {"in_front": in_front, "in_image": in_image, "seen_corners": seen, "projection": projection}
+
+
+# === Images and boxes ===
+
 def camera_frames(tables, scenes, cameras=CAMERAS):
     """The key-frame camera images of some scenes.
 
@@ -147,8 +244,10 @@ def camera_frames(tables, scenes, cameras=CAMERAS):
         ``channel``, ``filename`` relative to dataroot, ``image_size``
         (width, height) pixels, ``camera_matrix`` (3, 3) pixels,
         ``ego_pose``, ``calibrated_sensor`` records), ordered by scene, then
-        sample timestamp, then camera; and ``skipped``: ``{table: count}`` of
-        records skipped for a token that points nowhere.
+        sample timestamp, then camera; ``sample_tokens``: every sample of
+        the scenes (with or without a camera image), in the same order;
+        and ``skipped``: ``{table: count}`` of records skipped for a token
+        that points nowhere.
     """
     unknown = sorted(set(cameras) - set(CAMERAS))
     if unknown or not cameras:
@@ -200,7 +299,10 @@ def camera_frames(tables, scenes, cameras=CAMERAS):
     frames.sort(key=lambda frame: frame["_order"])
     for frame in frames:
         del frame["_order"]
-    return {"frames": frames, "skipped": skipped}
+    sample_tokens = sorted(
+        samples, key=lambda token: (scene_order[samples[token]["scene_token"]], samples[token].get("timestamp", 0))
+    )
+    return {"frames": frames, "sample_tokens": sample_tokens, "skipped": skipped}
 
 
 def sample_boxes(tables, sample_tokens):
@@ -276,15 +378,17 @@ def frame_annotations(frame, boxes, class_names=DETECTION_CLASSES, box_filter=Vi
     size = boxes["size"]
     extents = size[:, [1, 0, 2]]  # (w, l, h) -> (l, w, h) along the box's x, y, z
     corners = geometry.posed_corners(extents, posed["rotation"], posed["translation"], order="nuscenes")
-    projection = geometry.project_cubes(
-        corners.reshape(n, 8, 3), frame["camera_matrix"], frame["image_size"], box_filter.min_depth
+    seen = box_in_image(
+        corners.reshape(n, 8, 3), frame["camera_matrix"], frame["image_size"], box_filter.box_visibility,
+        box_filter.min_depth, box_filter.min_inside_fraction,
     )
+    projection = seen["projection"]
     failures = {
         "class": labels < 0,
         "visibility": boxes["visibility"] < int(box_filter.min_visibility),
         "num_points": boxes["num_points"] < box_filter.min_points,
-        "behind_camera": ~projection["in_front"],
-        "outside_image": projection["inside_fraction"] < box_filter.min_inside_fraction,
+        "behind_camera": ~seen["in_front"],
+        "outside_image": ~seen["in_image"],
     }
     keep, counts = geometry.apply_drop_rules(failures, DROP_RULES)
     centres = posed["translation"][keep]
@@ -324,7 +428,8 @@ def load_dataset(
         class_names: detection classes kept, in label order.
         box_filter: ``VisibilityFilter``.
     Returns:
-        dict with ``frames`` (list, see ``camera_frames``), ``annotations``
+        dict with ``frames`` (list, see ``camera_frames``), ``sample_tokens``
+        (every sample of the split, see ``camera_frames``), ``annotations``
         (list, one ``frame_annotations`` dict per frame), ``drop_counts``
         ``{rule: count}`` summed over images (plus ``kept``), ``skipped``
         ``{table: count}``, ``scenes`` (names) and ``all_sizes`` / ``all_labels``
@@ -356,6 +461,7 @@ def load_dataset(
                 all_labels.append(label_of[name])
     return {
         "frames": frames,
+        "sample_tokens": framing["sample_tokens"],
         "annotations": annotations,
         "drop_counts": drop_counts,
         "skipped": {**framing["skipped"], **resolved["skipped"]},
@@ -375,8 +481,15 @@ def format_drop_counts(drop_counts, skipped, box_filter, header="nuScenes"):
         f"({VISIBILITY_LEVELS[box_filter.min_visibility]})",
         "num_points": f"fewer than {box_filter.min_points} lidar+radar points",
         "behind_camera": f"a corner within {box_filter.min_depth} m of the camera plane or behind it",
-        "outside_image": f"less than {box_filter.min_inside_fraction:.0%} of the projected cube inside the image",
+        "outside_image": {
+            "any": "no corner seen inside the image (from deeper than 1 m)",
+            "all": "a corner not seen inside the image (from deeper than 1 m)",
+            "none": "no in-image test",
+            "area": f"less than {box_filter.min_inside_fraction:.0%} of the projected cube inside the image",
+        }[box_filter.box_visibility],
     }
+    if box_filter.box_visibility == "none":
+        rule_text["behind_camera"] = "no depth test (box_visibility none)"
     for rule in DROP_RULES:
         lines.append(f"  {rule:<14} {drop_counts[rule]:>8}  ({rule_text[rule]})")
     skipped_text = ", ".join(f"{table}: {count}" for table, count in skipped.items())
@@ -402,8 +515,10 @@ class NuScenesGenerator(DrivingGenerator):
             of ``<version>/splits.json`` or a list of scene names.
         cameras: camera channels (``nuscenes_tables.CAMERAS``).
         classes: detection classes, in label order (default all 10).
-        min_visibility, min_points, min_depth, min_inside_fraction: the
-            ``VisibilityFilter`` rules (module doc).
+        min_visibility, min_points, min_depth, min_inside_fraction,
+            box_visibility: the ``VisibilityFilter`` rules (module doc);
+            ``box_visibility`` is ``"any"`` (default), ``"all"``, ``"none"``
+            (the devkit's levels) or ``"area"``.
         size_priors: (C, 3) prior sizes (l, w, h) in metres, or None for the
             class means of this split's kept boxes (give a validation
             generator the training one's ``size_priors_m``).
@@ -417,17 +532,24 @@ class NuScenesGenerator(DrivingGenerator):
         drop_counts: ``{rule: (image, box) pairs dropped}`` plus ``kept``.
         skipped: ``{table: records skipped for a missing token}``.
         frames: the image records (``camera_frames``).
+        sample_tokens: every sample of the split, in scene and time order
+            (the token set of a detection submission).
     """
 
     def __init__(self, dataroot, version="v1.0-mini", split=None, cameras=("CAM_FRONT",),
                  classes=DETECTION_CLASSES, min_visibility="2", min_points=1, min_depth=0.1,
-                 min_inside_fraction=0.5, size_priors=None, symmetric_classes=SYMMETRIC_CLASSES,
-                 units_per_metre=1.0, translation_scale_norm=None, verbose=True, **kwargs):
+                 min_inside_fraction=0.5, box_visibility="any", size_priors=None,
+                 symmetric_classes=SYMMETRIC_CLASSES, units_per_metre=1.0, translation_scale_norm=None,
+                 verbose=True, **kwargs):
         self.dataroot = pathlib.Path(dataroot)
-        self.box_filter = VisibilityFilter(min_visibility, min_points, min_depth, min_inside_fraction)
+        self.box_filter = VisibilityFilter(
+            min_visibility=min_visibility, min_points=min_points, min_depth=min_depth,
+            min_inside_fraction=min_inside_fraction, box_visibility=box_visibility,
+        )
         data = load_dataset(dataroot, version, split, tuple(cameras), tuple(classes), self.box_filter)
         self.version, self.split, self.scenes = version, split, data["scenes"]
         self.frames = data["frames"]
+        self.sample_tokens = data["sample_tokens"]
         self.drop_counts, self.skipped = data["drop_counts"], data["skipped"]
         self.filter_report = format_drop_counts(
             self.drop_counts, self.skipped, self.box_filter, header=f"nuScenes {version} {split or 'all scenes'} {list(cameras)}"

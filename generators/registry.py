@@ -20,10 +20,11 @@ import dataclasses
 import os
 from typing import Callable
 
+from generators import bop
 from generators.default_data import default_linemod_path
 from generators.kitti import KittiGenerator
 from generators.linemod import LinemodGenerator
-from generators.nuscenes import NuScenesGenerator
+from generators.nuscenes import BOX_VISIBILITY_LEVELS, NuScenesGenerator
 from generators.occlusion import OcclusionGenerator
 
 # The original's object when none is given: the driller; the built-in synthetic dataset has it too.
@@ -56,6 +57,9 @@ class DatasetEntry:
             ADD-S for a symmetric object).
         one_class: whether ``--one-class`` (all objects one class) applies.
         kitti_ap: whether evaluation also reports the KITTI devkit's 3D AP|R40.
+        bop_results: whether evaluation can write a BOP results CSV (``--bop-csv``).
+        nuscenes_submission: whether evaluation can write the nuScenes
+            detection submission JSON (``evaluate.py --submission``).
         defaults: ``{args attribute: value}`` filled in by ``fill_defaults``
             where the command line left None.
     """
@@ -71,6 +75,8 @@ class DatasetEntry:
     single_object: bool = False
     one_class: bool = False
     kitti_ap: bool = False
+    bop_results: bool = False
+    nuscenes_submission: bool = False
     defaults: dict = dataclasses.field(default_factory=dict)
 
     def dataset_path(self, args):
@@ -116,6 +122,9 @@ def _nuscenes_arguments(parser):
     parser.add_argument("--cameras", nargs="+", default=["CAM_FRONT"], help="camera channels (default CAM_FRONT)")
     parser.add_argument("--classes", nargs="+", default=None, help="detection classes (default all 10)")
     parser.add_argument("--min-visibility", default="2", help="lowest visibility token 1..4 kept (default 2)")
+    parser.add_argument("--box-visibility", default="any", choices=BOX_VISIBILITY_LEVELS,
+                        help="in-image rule: the devkit's any (default: a corner seen) / all (every corner) / "
+                             "none (no test), or area (half the projected box inside the image)")
 
 
 def _kitti_arguments(parser):
@@ -123,6 +132,23 @@ def _kitti_arguments(parser):
     parser.add_argument("--train-split", default="train", help="ImageSets split for training (default train)")
     parser.add_argument("--val-split", default="val", help="ImageSets split for evaluation (default val)")
     parser.add_argument("--classes", nargs="+", default=None, help="KITTI types (default Car Pedestrian Cyclist)")
+
+
+def _bop_arguments(parser):
+    parser.add_argument("bop_path", metavar="PATH", help="BOP dataset root (models/, SPLIT/SCENE/scene_gt.json, ...)")
+    parser.add_argument("--split", default=bop.DEFAULT_TRAIN_SPLIT,
+                        help=f"training split folder (default {bop.DEFAULT_TRAIN_SPLIT})")
+    parser.add_argument("--test-split", default=bop.DEFAULT_TEST_SPLIT,
+                        help=f"evaluation split folder (default {bop.DEFAULT_TEST_SPLIT})")
+    parser.add_argument("--object-ids", type=int, nargs="+", default=None,
+                        help="objects to annotate, one class each (default: all of models_info.json)")
+    parser.add_argument("--scene-ids", type=int, nargs="+", default=None, help="scenes to read (default all)")
+    parser.add_argument("--min-visibility", type=float, default=bop.DEFAULT_MIN_VISIBILITY,
+                        help=f"lowest visib_fract of an annotated instance (default {bop.DEFAULT_MIN_VISIBILITY}, "
+                             "as the BOP'19 test targets)")
+    parser.add_argument("--targets", default=None,
+                        help="evaluation split: only the images of this targets file (test_targets_bop19.json)")
+    parser.add_argument("--models", default="models", help="models folder (default models; T-LESS: models_cad)")
 
 
 # === Generators ===
@@ -143,12 +169,18 @@ def _classes(args) -> dict:
 
 def _nuscenes(path, args, train, **options):
     return NuScenesGenerator(path, version=args.version, split=args.train_split if train else args.val_split,
-                             cameras=tuple(args.cameras), min_visibility=args.min_visibility, **_classes(args),
-                             **options)
+                             cameras=tuple(args.cameras), min_visibility=args.min_visibility,
+                             box_visibility=getattr(args, "box_visibility", "any"), **_classes(args), **options)
 
 
 def _kitti(path, args, train, **options):
     return KittiGenerator(path, split=args.train_split if train else args.val_split, **_classes(args), **options)
+
+
+def _bop(path, args, train, **options):
+    return bop.BopGenerator(path, args.split if train else args.test_split, object_ids=args.object_ids,
+                            scene_ids=args.scene_ids, min_visibility=args.min_visibility,
+                            targets=None if train else args.targets, models_folder=args.models, **options)
 
 
 DATASETS = {entry.name: entry for entry in (
@@ -158,9 +190,11 @@ DATASETS = {entry.name: entry for entry in (
     DatasetEntry("occlusion", "the 8 Occlusion objects in scene 02", "occlusion PATH",
                  "occlusion_path", _occlusion_arguments, _occlusion, one_class=True),
     DatasetEntry("nuscenes", "nuScenes camera images with visible 3D boxes", "nuscenes DATAROOT",
-                 "nuscenes_path", _nuscenes_arguments, _nuscenes, has_meshes=False),
+                 "nuscenes_path", _nuscenes_arguments, _nuscenes, has_meshes=False, nuscenes_submission=True),
     DatasetEntry("kitti", "KITTI object, camera 2", "kitti ROOT",
                  "kitti_path", _kitti_arguments, _kitti, has_meshes=False, kitti_ap=True),
+    DatasetEntry("bop", "a BOP dataset (LM, LM-O, YCB-V, T-LESS, ...): scene_gt.json, models_info.json",
+                 "bop PATH", "bop_path", _bop_arguments, _bop, bop_results=True),
 )}
 # "linemod [PATH] | occlusion PATH | ...": the datasets as a message shows them.
 DATASET_USAGE = " | ".join(entry.usage for entry in DATASETS.values())

@@ -3,7 +3,10 @@
 The original's interface (``--phi``, ``--weights``, ``--score-threshold``,
 ``--validation-image-save-path``, ``linemod [PATH] --object-id N``,
 ``occlusion PATH``) plus ``--report FILE.json``, ``--plot FILE.png`` and the
-``nuscenes`` / ``kitti`` subcommands (``kitti`` also reports KITTI 3D AP|R40).
+``nuscenes`` / ``kitti`` subcommands (``kitti`` also reports the KITTI devkit's AP,
+and ``--kitti-labels DIR`` writes the detections as devkit label files;
+``nuscenes --submission FILE.json`` writes the devkit's detection submission;
+``bop PATH --bop-csv METHOD_DATASET-SPLIT.csv`` the results file bop_toolkit scores).
 The datasets and their arguments come from ``generators.registry``.
 
 ``--weights`` is an original EfficientPose / ePose ``.h5`` (then ``--phi``,
@@ -17,7 +20,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from epose.apps.runs import BadInput, load_model, model_config, resolve_weights
+from epose.apps.runs import BadInput, class_names, load_model, model_config, resolve_weights
 from epose.core.outputs import EVALUATION_SCORE_THRESHOLD
 from generators import registry
 
@@ -44,8 +47,15 @@ def build_parser():
     parser.add_argument("--validation-image-save-path", default=None,
                         help="folder for images with ground-truth and predicted cubes")
     parser.add_argument("--report", default=None, help="write every metric to this JSON file")
+    parser.add_argument("--submission", default=None,
+                        help="nuscenes: write the detection submission JSON of the split (devkit format)")
+    parser.add_argument("--bop-csv", default=None,
+                        help="bop: write the pose estimates as bop_toolkit's results CSV; bop_toolkit reads "
+                             "the name METHOD_DATASET-SPLIT.csv (e.g. epose_lmo-test.csv, no _ in METHOD)")
     parser.add_argument("--plot", default=None, help="write accuracy against threshold to this PNG file")
     parser.add_argument("--max-images", type=int, default=None, help="evaluate only the first N images")
+    parser.add_argument("--kitti-labels", default=None, metavar="DIR",
+                        help="kitti: also write the detections as KITTI label files (one <id>.txt per image)")
     return parser
 
 
@@ -61,7 +71,23 @@ def _parse(argv) -> argparse.Namespace:
     except registry.DatasetError as error:
         raise BadInput(str(error)) from error
     registry.fill_defaults(args)
+    if args.kitti_labels and not registry.dataset_entry(args.dataset_type).kitti_ap:
+        raise BadInput(f"--kitti-labels writes KITTI label files and needs the kitti dataset, not {args.dataset_type}")
+    if args.submission and not registry.dataset_entry(args.dataset_type).nuscenes_submission:
+        raise BadInput(f"--submission writes a nuScenes detection submission; {args.dataset_type} has none")
+    if args.bop_csv and not registry.dataset_entry(args.dataset_type).bop_results:
+        raise BadInput(f"--bop-csv writes BOP results and needs the bop dataset, not {args.dataset_type}")
     return args
+
+
+def _check_classes(run_config, generator) -> None:
+    """Raises ``BadInput`` when a run's classes (id -> name) differ from the generator's."""
+    trained = class_names(run_config)
+    if trained and trained != dict(generator.class_to_name):
+        in_order = " ".join(trained[label] for label in sorted(trained))
+        raise BadInput(f"the run was trained with the classes {trained} but the dataset gives "
+                       f"{dict(generator.class_to_name)}; give the run's classes in its order "
+                       f"(--classes {in_order})")
 
 
 def create_test_generator(args, run_config):
@@ -104,8 +130,10 @@ def _load(args, generator, config_path, run_config):
 def run(argv=None) -> dict:
     """Parses, builds the generator and the model, evaluates; returns the result dict."""
     # The evaluation modules import TensorFlow; imported here so that -h answers without it.
+    from eval.bop_results import predict_estimates, write_bop_csv
     from eval.evaluate import evaluate
-    from eval.kitti import evaluate_generator
+    from eval.kitti import evaluate_generator, format_table
+    from eval.nuscenes_submission import predict_submission, write_submission
     from eval.report import format_summary, write_report
 
     args = _parse(argv)
@@ -114,6 +142,7 @@ def run(argv=None) -> dict:
     if run_config is not None and run_config.get("model") and args.scale_subnet is None:
         args.scale_subnet = run_config["model"].get("scale_subnet")
     generator = create_test_generator(args, run_config)
+    _check_classes(run_config, generator)
     model = _load(args, generator, config_path, run_config)
 
     result = evaluate(model, generator, score_threshold=args.score_threshold,
@@ -121,9 +150,17 @@ def run(argv=None) -> dict:
                       max_images=args.max_images)
     print(format_summary(result))
     if registry.dataset_entry(args.dataset_type).kitti_ap:
-        result["kitti"] = evaluate_generator(model, generator, args.score_threshold, args.max_images)
-        for name, levels in result["kitti"]["ap_3d"].items():
-            print(f"KITTI 3D AP|R40 {name:<12}" + "  ".join(f"{k} {v:6.2f}" for k, v in levels.items()))
+        result["kitti"] = evaluate_generator(model, generator, args.score_threshold, args.max_images,
+                                             label_dir=args.kitti_labels)
+        print(format_table(result["kitti"]))
+    if args.submission:
+        submission = predict_submission(model, generator, args.score_threshold, args.max_images)
+        write_submission(submission, args.submission, generator.sample_tokens)
+        print(f"nuScenes submission ({len(submission['results'])} samples) written to {args.submission}")
+    if args.bop_csv:
+        estimates = predict_estimates(model, generator, args.score_threshold, max_images=args.max_images)
+        write_bop_csv(args.bop_csv, estimates)
+        print(f"BOP results ({len(estimates)} estimates) written to {args.bop_csv}")
     if args.report:
         write_report(result, args.report)
         print(f"Report written to {args.report}")

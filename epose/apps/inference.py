@@ -10,15 +10,24 @@ predicted scale, class names and scores) and ``predictions.json``: per image,
 detections with ``class_id``, ``class_name``, ``score``, ``box`` [x1, y1, x2,
 y2] (original-image pixels, clipped to the image), ``rotation_matrix`` (3x3),
 ``axis_angle`` (radians), ``translation`` (mm, camera frame) and ``scale``
-(factors of the class cube) when predicted.
+(factors of the class cube) when predicted, and per image the ``seconds`` of its prediction.
+
+``--bop-csv METHOD_DATASET-SPLIT.csv`` also writes the detections as a BOP results file
+(``eval.bop_results``; bop_toolkit reads that name, METHOD without ``_``): images named by
+their BOP image id (``DATASET/SPLIT/SCENE/rgb/000003.png``), the scene id from ``--bop-scene-id``
+or the name of the folder above ``rgb/``, the object id of each class from ``--object-ids`` or
+the class names ``obj_OBJID`` a BOP run gives its classes; ``--camera-file`` may be the
+scene's ``scene_camera.json`` (one K per image id).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import pathlib
+import re
 import sys
 import time
 import warnings
@@ -27,13 +36,15 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from epose.apps.cameras import camera_source
+from epose.apps.cameras import CameraSource, camera_source
 from epose.apps.frames import iter_frames
 from epose.apps.predictor import add_model_arguments, load_predictor, predict_frame
 from epose.apps.runs import BadInput
 from epose.core import drawing, geometry
 from epose.core.files import write_atomically
 from epose.core.meshes import read_models_info
+from eval.bop_results import BopEstimate, write_bop_csv
+from generators.bop import read_scene_camera
 
 DEFAULT_CUBE_SIZE_MM = 100.0
 PREDICTIONS_FILE = "predictions.json"
@@ -157,6 +168,75 @@ def draw_detections(image_rgb, camera_matrix, detections, cubes, class_names):
     return canvas
 
 
+# === BOP results ===
+
+BOP_CLASS_NAME = re.compile(r"obj_(\d+)$")
+
+
+@dataclasses.dataclass(frozen=True)
+class BopOutput:
+    """Where and how to write a BOP results CSV: path, scene id, {class id: BOP object id}."""
+
+    path: str
+    scene_id: int
+    object_ids: dict
+
+
+def bop_output(args, class_names, num_classes):
+    """The BopOutput of ``--bop-csv`` (None without it); BadInput naming what is missing."""
+    if args.bop_csv is None:
+        return None
+    scene_id = args.bop_scene_id
+    if scene_id is None:
+        folder = pathlib.Path(args.input)
+        folder = folder.parent if folder.is_file() else folder
+        scene = folder.parent.name if folder.name in ("rgb", "gray") else folder.name
+        if not scene.isdigit():
+            raise BadInput(f"--bop-csv needs the scene id: give --bop-scene-id, or an --input inside "
+                           f"SPLIT/SCENE/rgb (got {args.input!r}).")
+        scene_id = int(scene)
+    if args.object_ids is not None:
+        ids = [int(v) for v in args.object_ids.split(",")]
+    else:
+        matches = [BOP_CLASS_NAME.match(class_names.get(c, "")) for c in range(num_classes)]
+        if not all(matches):
+            raise BadInput("--bop-csv needs the BOP object id of each class: give --object-ids "
+                           f"(classes are {class_names}).")
+        ids = [int(m.group(1)) for m in matches]
+    if len(ids) != num_classes:
+        raise BadInput(f"--object-ids has {len(ids)} ids for {num_classes} classes.")
+    return BopOutput(args.bop_csv, int(scene_id), dict(enumerate(ids)))
+
+
+def bop_estimates(images, output: BopOutput):
+    """The BopEstimates of the image records; images whose name is no integer image id are left out."""
+    estimates, unnamed = [], []
+    for image in images:
+        stem = pathlib.Path(image["image"]).stem
+        if not stem.isdigit():
+            unnamed.append(image["image"])
+            continue
+        estimates.extend(
+            BopEstimate(output.scene_id, int(stem), output.object_ids[d["class_id"]], d["score"],
+                        np.asarray(d["rotation_matrix"]), np.asarray(d["translation"]), image["seconds"])
+            for d in image["detections"])
+    if unnamed:
+        warnings.warn(f"--bop-csv: {len(unnamed)} images are not named by a BOP image id (e.g. {unnamed[0]}); "
+                      "left out of the CSV.")
+    return estimates
+
+
+def bop_camera(path):
+    """CameraSource of a BOP ``scene_camera.json``: each image id's K."""
+    try:
+        table = {im_id: entry["K"] for im_id, entry in read_scene_camera(path).items()}
+    except (FileNotFoundError, ValueError) as error:
+        raise BadInput(str(error)) from error
+    if not table:
+        raise BadInput(f"Camera file {path!r} has no image entry.")
+    return CameraSource(next(iter(table.values())), table)
+
+
 # === Run ===
 
 
@@ -181,8 +261,10 @@ def _predict_all(predictor, bar, camera, output_dir, class_names, cubes, score_t
                 skipped.append(name)
                 continue
             K = camera.matrix_for(name)
+            start = time.perf_counter()
             detections, scale = predict_frame(predictor, image, K, score_threshold)
-            images.append(_image_record(name, image, K, scale, detections, class_names))
+            seconds = time.perf_counter() - start
+            images.append(_image_record(name, image, K, scale, detections, class_names) | {"seconds": seconds})
             if write_images:
                 cv2.imwrite(os.fspath(output_dir / name), draw_detections(image, K, detections, cubes, class_names))
             bar.set_postfix(detections=len(detections.scores))
@@ -194,16 +276,18 @@ def _predict_all(predictor, bar, camera, output_dir, class_names, cubes, score_t
 
 
 def run(predictor, frames, total, camera, output_dir, class_names, cubes, score_threshold=None,
-        write_images=True, progress=True):
-    """Predicts every frame, writes drawn images and ``predictions.json``.
+        write_images=True, progress=True, bop=None):
+    """Predicts every frame, writes drawn images and ``predictions.json`` (and ``bop``'s CSV).
 
     Args:
         predictor: Predictor. frames: iterator of (name, RGB or None); total: int or None.
         camera: CameraSource. output_dir: folder to write.
         class_names: {id: name}. cubes: {id: (8, 3) mm}.
         score_threshold: float or None (the model's own). write_images: bool. progress: bool (tqdm bar).
+        bop: BopOutput or None.
     Returns:
-        dict summary: images, skipped, skipped_files, detections, seconds, predictions (path).
+        dict summary: images, skipped, skipped_files, detections, seconds, predictions (path),
+        bop_csv (path, with ``bop``).
     """
     output_dir = pathlib.Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
@@ -222,6 +306,8 @@ def run(predictor, frames, total, camera, output_dir, class_names, cubes, score_
               "images": images}
     path = write_atomically(output_dir / PREDICTIONS_FILE, json.dumps(report, indent=1, allow_nan=False))
     summary["predictions"] = str(path)
+    if bop is not None:
+        summary["bop_csv"] = str(write_bop_csv(bop.path, bop_estimates(images, bop)))
     return summary
 
 
@@ -246,6 +332,11 @@ def parse_args(argv):
     parser.add_argument("--cube-size", type=float, default=DEFAULT_CUBE_SIZE_MM,
                         help="side (mm) of the cube drawn for classes without one")
     parser.add_argument("--output", required=True, help="folder for the drawn images and predictions.json")
+    parser.add_argument("--bop-csv", default=None,
+                        help="also write a BOP results CSV; bop_toolkit reads the name METHOD_DATASET-SPLIT.csv "
+                             "(e.g. epose_lmo-test.csv, no _ in METHOD)")
+    parser.add_argument("--bop-scene-id", type=int, default=None,
+                        help="--bop-csv: the scene id (default: the folder above rgb/ of --input)")
     parser.add_argument("--no-images", action="store_true", help="write only predictions.json")
     parser.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -256,15 +347,21 @@ def parse_args(argv):
 
 
 def _inputs(args):
-    """(camera, (total, frames), predictor, class names, cubes) of the CLI flags; BadInput on bad ones."""
-    camera = camera_source(args.camera_matrix, args.camera_file, args.image_id)
+    """(camera, (total, frames), predictor, class names, cubes, BopOutput or None) of the CLI flags.
+
+    Raises BadInput on bad ones.
+    """
+    if args.camera_file is not None and pathlib.Path(args.camera_file).name.startswith("scene_camera"):
+        camera = bop_camera(args.camera_file)
+    else:
+        camera = camera_source(args.camera_matrix, args.camera_file, args.image_id)
     frames = iter_frames(args.input, args.max_frames)
     predictor = load_predictor(args)
     names = parse_class_names(args.class_names, predictor.num_classes) if args.class_names else {
         c: predictor.class_names.get(c, f"class_{c}") for c in range(predictor.num_classes)}
     object_ids = None if args.object_ids is None else [int(v) for v in args.object_ids.split(",")]
     cubes = read_cubes(args.cubes, predictor.num_classes, object_ids, args.cube_size)
-    return camera, frames, predictor, names, cubes
+    return camera, frames, predictor, names, cubes, bop_output(args, names, predictor.num_classes)
 
 
 def main(argv=None):
@@ -274,13 +371,15 @@ def main(argv=None):
     except SystemExit as error:
         return int(error.code or 0)
     try:
-        camera, (total, frames), predictor, names, cubes = _inputs(args)
+        camera, (total, frames), predictor, names, cubes, bop = _inputs(args)
     except (BadInput, FileNotFoundError, ValueError, KeyError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     summary = run(predictor, frames, total, camera, args.output, names, cubes, args.score_threshold,
-                  write_images=not args.no_images, progress=not args.no_progress)
+                  write_images=not args.no_images, progress=not args.no_progress, bop=bop)
     skipped = f": {', '.join(summary['skipped_files'])}" if summary["skipped"] else ""
     print(f"{summary['images']} images, {summary['detections']} detections, {summary['skipped']} unreadable "
           f"skipped{skipped}; wrote {summary['predictions']} ({summary['seconds']:.1f} s)")
+    if bop is not None:
+        print(f"BOP results written to {summary['bop_csv']}")
     return 0

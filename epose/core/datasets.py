@@ -153,19 +153,50 @@ def difficulty_levels(heights, occluded, truncated):
 
 # === nuScenes (detection task): classes ===
 
-# The 10 classes of the nuScenes detection task, in label order.
+# The 10 classes of the nuScenes detection task, in label order: the
+# devkit's DETECTION_NAMES (`eval/detection/constants.py`).
 DETECTION_CLASSES = (
-    "barrier",
-    "bicycle",
-    "bus",
     "car",
-    "construction_vehicle",
-    "motorcycle",
-    "pedestrian",
-    "traffic_cone",
-    "trailer",
     "truck",
+    "bus",
+    "trailer",
+    "construction_vehicle",
+    "pedestrian",
+    "motorcycle",
+    "bicycle",
+    "traffic_cone",
+    "barrier",
 )
+
+# The attributes a detection may carry (the devkit's ATTRIBUTE_NAMES); "" is
+# the attribute of the classes without any.
+DETECTION_ATTRIBUTES = (
+    "pedestrian.moving",
+    "pedestrian.sitting_lying_down",
+    "pedestrian.standing",
+    "cycle.with_rider",
+    "cycle.without_rider",
+    "vehicle.moving",
+    "vehicle.parked",
+    "vehicle.stopped",
+)
+
+# The attribute a submission gives a detection when the model predicts none.
+# The devkit lists which attributes each class may have but names no default;
+# these are the common convention (mmdetection3d's nuScenes dataset). Barriers
+# and traffic cones have no attributes.
+DEFAULT_ATTRIBUTES = {
+    "car": "vehicle.parked",
+    "truck": "vehicle.parked",
+    "bus": "vehicle.moving",
+    "trailer": "vehicle.parked",
+    "construction_vehicle": "vehicle.parked",
+    "pedestrian": "pedestrian.moving",
+    "motorcycle": "cycle.without_rider",
+    "bicycle": "cycle.without_rider",
+    "traffic_cone": "",
+    "barrier": "",
+}
 
 # General nuScenes category -> detection class (devkit
 # `eval/detection/utils.py`); categories not listed (animals, personal

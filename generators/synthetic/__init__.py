@@ -8,7 +8,7 @@ dataset) and the command line ``python -m generators.synthetic`` use it. Its mod
 - ``renderer``: the pybullet Renderer behind an OpenCV pinhole camera;
 - ``textures``: procedural backgrounds and sensor noise;
 - ``scene``: random poses, lights, distractors, visibility, annotated images;
-- ``writer``: the Linemod_preprocessed layout, written atomically (generate_dataset);
+- ``writer``: the Linemod_preprocessed or the BOP layout, written atomically (generate_dataset);
 - ``cli``: the command line.
 
 pybullet and pybullet_data are imported only when rendering starts.
@@ -21,6 +21,7 @@ from generators.synthetic.scene import sample_light
 from generators.synthetic.spec import (
     FORMAT_VERSION,
     INFO_FILE,
+    LAYOUTS,
     LINEMOD_K,
     OBJECTS,
     OCCLUSION_OBJECTS,
@@ -35,7 +36,7 @@ from generators.synthetic.spec import (
 from generators.synthetic.writer import generate_dataset, is_complete, read_info
 
 __all__ = [
-    "DatasetSpec", "FORMAT_VERSION", "INFO_FILE", "LINEMOD_K", "OBJECTS", "OCCLUSION_OBJECTS", "ObjectSpec",
+    "DatasetSpec", "FORMAT_VERSION", "INFO_FILE", "LAYOUTS", "LINEMOD_K", "OBJECTS", "OCCLUSION_OBJECTS", "ObjectSpec",
     "PreparedObject", "Renderer", "SCENES", "SceneParams", "SyntheticDataError", "camera_for",
     "generate_dataset", "is_complete", "main", "object_table", "parse_args", "prepare_object", "print_progress",
     "read_info", "sample_light", "select_objects",

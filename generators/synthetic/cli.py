@@ -1,9 +1,11 @@
 """Synthetic Linemod / Occlusion datasets rendered with pybullet's TinyRenderer (CPU, headless).
 
     python -m generators.synthetic --out DIR --num-images N --seed S [--scene linemod|occlusion]
-        [--objects duck mug ...] [--mesh my.ply ...] [--width 640 --height 480] [--overwrite]
+        [--layout linemod|bop] [--objects duck mug ...] [--mesh my.ply ...] [--width 640 --height 480]
+        [--overwrite]
 
-writes DIR in the Linemod_preprocessed layout (see generators.synthetic.writer).
+writes DIR in the Linemod_preprocessed layout, or with ``--layout bop`` in the BOP layout
+(see generators.synthetic.writer).
 """
 
 import argparse
@@ -12,7 +14,7 @@ import time
 
 from epose.core import meshes
 from generators.synthetic.objects import select_objects, user_objects
-from generators.synthetic.spec import OBJECTS, SCENES, DatasetSpec, SyntheticDataError, camera_for
+from generators.synthetic.spec import LAYOUTS, OBJECTS, SCENES, DatasetSpec, SyntheticDataError, camera_for
 from generators.synthetic.writer import generate_dataset
 
 
@@ -23,6 +25,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--num-images", type=int, default=50, help="images per object folder (linemod) or in data/02")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--scene", choices=SCENES, default="linemod")
+    parser.add_argument("--layout", choices=LAYOUTS, default="linemod",
+                        help="linemod: data/NN/gt.yml ... (default); bop: train|test/SCENE/scene_gt.json ...")
     parser.add_argument("--objects", nargs="+", help="built-in object names or ids (default: all 8): "
                         + ", ".join(f"{o.name}={o.obj_id}" for o in OBJECTS))
     parser.add_argument("--mesh", nargs="+", help="your own .ply/.obj meshes instead of the built-in objects")
@@ -43,7 +47,7 @@ def spec_from_args(args: argparse.Namespace) -> DatasetSpec:
     objects = user_objects(args.mesh, args.mesh_units, args.mesh_ids) if args.mesh else select_objects(args.objects)
     return DatasetSpec(scene=args.scene, num_images=args.num_images, seed=args.seed, objects=objects,
                        width=args.width, height=args.height, camera_K=camera_for(args.width, args.height),
-                       train_fraction=args.train_fraction)
+                       train_fraction=args.train_fraction, layout=args.layout)
 
 
 def print_progress(done: int, total: int) -> None:

@@ -1,6 +1,7 @@
 """What a synthetic dataset holds: its objects, camera, scene sampling settings and checks."""
 
 import dataclasses
+import json
 
 import numpy as np
 
@@ -15,6 +16,10 @@ OCCLUSION_OBJECTS = {
     for obj_id in datasets.OCCLUSION_OBJECT_IDS
 }
 SCENES = ("linemod", "occlusion")
+# How the dataset is written: the Linemod_preprocessed layout, or the BOP layout (scene_gt.json, ...).
+LAYOUTS = ("linemod", "bop")
+VIEWPOINTS = ("upright", "uniform")
+UP_AXES = ("x", "y", "z")
 INFO_FILE = "synthetic_info.yml"
 FORMAT_VERSION = 1
 
@@ -77,6 +82,14 @@ class SceneParams:
     near_m: float = 0.05
     far_m: float = 6.0
     placement_tries: int = 5
+    # Rotation of the linemod scene's target: "upright" puts the camera on the upper
+    # hemisphere of the object's up axis, as Linemod's turntable sequences do (elevation
+    # above the object's ground plane, any azimuth, the camera rolled a little);
+    # "uniform" samples SO(3) uniformly. Distractors and the occlusion scene stay uniform.
+    viewpoints: str = "upright"
+    up_axis: str = "y"  # the up axis of the meshes' frames: "+y" is the OBJ convention
+    elevation_deg: tuple = (10.0, 80.0)
+    roll_deg: float = 30.0  # the camera's roll about its optical axis, uniform in +-roll_deg
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,6 +104,8 @@ class DatasetSpec:
     width, height: image size in pixels.
     camera_K: 3x3 intrinsics (pixels), row-major tuples.
     train_fraction: share of the ids in train.txt (the rest in test.txt).
+    layout: "linemod" (the Linemod_preprocessed layout) or "bop" (the BOP layout: the same
+        images in ``train/`` and ``test/`` scene folders with scene_gt.json, ...).
     """
 
     scene: str = "linemod"
@@ -102,6 +117,7 @@ class DatasetSpec:
     camera_K: tuple = LINEMOD_K
     train_fraction: float = 0.8
     params: SceneParams = SceneParams()
+    layout: str = "linemod"
 
     @property
     def total_images(self) -> int:
@@ -109,8 +125,12 @@ class DatasetSpec:
         return self.num_images * (len(self.objects) if self.scene == "linemod" else 1)
 
     def describe(self) -> dict:
-        """The settings as plain data (written to synthetic_info.yml)."""
-        return {
+        """The settings as plain data (written to synthetic_info.yml).
+
+        ``layout`` appears only for the BOP layout, so that a Linemod-layout dataset made
+        before the option existed still matches its settings.
+        """
+        described = {
             "format_version": FORMAT_VERSION,
             "scene": self.scene,
             "num_images": int(self.num_images),
@@ -120,7 +140,12 @@ class DatasetSpec:
             "camera_K": [float(v) for row in self.camera_K for v in row],
             "train_fraction": float(self.train_fraction),
             "objects": [dataclasses.asdict(obj) | {"rgba": list(obj.rgba)} for obj in self.objects],
+            # Plain lists, as the YAML file reads back.
+            "params": json.loads(json.dumps(dataclasses.asdict(self.params))),
         }
+        if self.layout != "linemod":
+            described["layout"] = self.layout
+        return described
 
 
 def camera_for(width: int, height: int, K=LINEMOD_K, size=LINEMOD_SIZE) -> tuple:
@@ -136,6 +161,8 @@ def validate(spec: DatasetSpec) -> None:
     """Raises SyntheticDataError naming the first bad setting."""
     if spec.scene not in SCENES:
         raise SyntheticDataError(f"Unknown scene {spec.scene!r}; use one of {SCENES}.")
+    if spec.layout not in LAYOUTS:
+        raise SyntheticDataError(f"Unknown layout {spec.layout!r}; use one of {LAYOUTS}.")
     if int(spec.num_images) < 1:
         raise SyntheticDataError(f"num_images must be at least 1, got {spec.num_images}.")
     if spec.width < 16 or spec.height < 16:
@@ -144,6 +171,17 @@ def validate(spec: DatasetSpec) -> None:
         raise SyntheticDataError(f"train_fraction must be in (0, 1], got {spec.train_fraction}.")
     if not spec.objects:
         raise SyntheticDataError("No objects to render.")
+    params = spec.params
+    if params.viewpoints not in VIEWPOINTS:
+        raise SyntheticDataError(f"Unknown viewpoints {params.viewpoints!r}; use one of {VIEWPOINTS}.")
+    if params.up_axis not in UP_AXES:
+        raise SyntheticDataError(f"Unknown up_axis {params.up_axis!r}; use one of {UP_AXES}.")
+    low, high = params.elevation_deg
+    if not -90.0 <= low <= high <= 90.0:
+        raise SyntheticDataError(
+            f"elevation_deg must be (low, high) with -90 <= low <= high <= 90 degrees, got {params.elevation_deg}.")
+    if not 0.0 <= params.roll_deg <= 180.0:
+        raise SyntheticDataError(f"roll_deg must be in [0, 180] degrees, got {params.roll_deg}.")
     ids = [obj.obj_id for obj in spec.objects]
     if len(set(ids)) != len(ids) or min(ids) < 1 or max(ids) > 99:
         raise SyntheticDataError(f"Object ids must be distinct and in 1..99, got {ids}.")

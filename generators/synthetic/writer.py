@@ -1,4 +1,4 @@
-"""Writing a synthetic dataset in the Linemod_preprocessed layout, atomically.
+"""Writing a synthetic dataset in the Linemod_preprocessed or the BOP layout, atomically.
 
 ``generate_dataset(out, spec)`` writes ``data/NN/{rgb,mask,depth}/0000.png``, ``gt.yml``,
 ``info.yml``, ``train.txt``, ``test.txt``, ``models/obj_NN.ply`` (mm) and
@@ -6,10 +6,27 @@
 image, ``merged_masks/`` and ``valid_poses/<name>/<k>.txt``. Every image draws its randomness
 from ``numpy.random.default_rng([seed, folder_id, image_id])``: same seed, same dataset.
 
+With ``spec.layout == "bop"`` the same images (same seed, same pictures and poses) are written
+in the BOP layout (bop_toolkit's ``docs/bop_datasets_format.md``): the ids of train.txt go to
+``train/SCENE/``, the others to ``test/SCENE/`` (SCENE = the object id, or 2 for the occlusion
+scene; image ids kept), each with ``rgb/IMID.png``, ``depth/IMID.png`` (mm, depth_scale 1),
+``mask/IMID_GTID.png`` (the whole silhouette in the image), ``mask_visib/IMID_GTID.png`` (its
+visible pixels), ``scene_gt.json``, ``scene_camera.json`` and ``scene_gt_info.json``; then
+``models/obj_OBJID.ply`` and ``models/models_info.json``, ``camera.json`` and
+``test_targets_bop19.json`` (the test instances at least 10 % visible, as BOP'19). The
+silhouette is the whole mesh rasterised, also beyond the image (as bop_toolkit's
+``calc_gt_info.py`` renders on a larger canvas), so ``px_count_all`` counts the pixels outside
+the image too, ``bbox_obj`` may reach outside it, and ``visib_fract = px_count_visib /
+px_count_all``. A
+symmetric object (``ObjectSpec.symmetric``) is written with one continuous symmetry about the
+model axis whose bounding-box size differs most from the other two (the torus's axis; for the
+ball, whichever is longest).
+
 A run writes into ``DIR.tmp-XXXX`` and renames it to DIR at the end; the marker
 ``DIR/synthetic_info.yml`` (the generation settings) is written last.
 """
 
+import json
 import pathlib
 import shutil
 import tempfile
@@ -18,7 +35,7 @@ import cv2
 import numpy as np
 import yaml
 
-from epose.core import datasets, files, meshes
+from epose.core import datasets, files, geometry, meshes
 from generators.synthetic import scene
 from generators.synthetic.objects import prepare_object
 from generators.synthetic.renderer import Renderer
@@ -46,14 +63,20 @@ def write_yaml(path: pathlib.Path, data) -> None:
     path.write_text(yaml.safe_dump(data, default_flow_style=None, sort_keys=True, width=1000), encoding="utf-8")
 
 
-def write_split(folder: pathlib.Path, ids, seed: int, folder_id: int, train_fraction: float) -> None:
-    """train.txt and test.txt: disjoint, seeded, 4-digit ids one per line."""
+def split_ids(ids, seed: int, folder_id: int, train_fraction: float) -> tuple:
+    """(train ids, test ids): disjoint, seeded, sorted; each part non-empty when there are 2 ids or more."""
     ids = np.asarray(sorted(ids))
     order = np.random.default_rng([int(seed), int(folder_id), 2**31 - 1]).permutation(len(ids))
     num_train = int(round(train_fraction * len(ids)))
     num_train = min(max(num_train, 1), len(ids) - 1) if len(ids) > 1 else len(ids)
-    for name, chosen in (("train.txt", ids[order[:num_train]]), ("test.txt", ids[order[num_train:]])):
-        (folder / name).write_text("".join(f"{i:04d}\n" for i in sorted(chosen)), encoding="utf-8")
+    return sorted(int(i) for i in ids[order[:num_train]]), sorted(int(i) for i in ids[order[num_train:]])
+
+
+def write_split(folder: pathlib.Path, ids, seed: int, folder_id: int, train_fraction: float) -> None:
+    """train.txt and test.txt: disjoint, seeded, 4-digit ids one per line."""
+    train, test = split_ids(ids, seed, folder_id, train_fraction)
+    for name, chosen in (("train.txt", train), ("test.txt", test)):
+        (folder / name).write_text("".join(f"{i:04d}\n" for i in chosen), encoding="utf-8")
 
 
 def write_models(root: pathlib.Path, objects) -> None:
@@ -133,6 +156,180 @@ def write_valid_pose(folder, entry: dict, image_id: int, index: int) -> None:
     (folder / "valid_poses" / name / f"{index}.txt").write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
+# === BOP layout ===
+
+BOP_SPLITS = ("train", "test")
+# bop_toolkit's enumerate_test_targets.py: a test target is an instance at least 10 % visible.
+BOP_TARGET_MIN_VISIBILITY = 0.1
+
+
+def write_json(path: pathlib.Path, data) -> None:
+    """Writes data as JSON (BOP's files: keys are ids as strings)."""
+    path.write_text(json.dumps(data, sort_keys=False), encoding="utf-8")
+
+
+def bop_bbox(xs, ys) -> list:
+    """bop_toolkit's ``calc_2d_bbox`` of pixel columns xs and rows ys: [x, y, w, h] with w = max - min;
+    [-1, -1, -1, -1] for no pixel."""
+    if len(xs) == 0:
+        return [-1, -1, -1, -1]
+    x, y = int(np.min(xs)), int(np.min(ys))
+    return [x, y, int(np.max(xs)) - x, int(np.max(ys)) - y]
+
+
+# Sub-pixels per pixel side when rasterising a silhouette: a pixel belongs to it when more than
+# half its area is covered, as a renderer sampling pixel centres about decides (plain polygon
+# filling also takes every pixel an edge touches: a ring of half a pixel too many).
+SILHOUETTE_SUPERSAMPLING = 4
+
+
+def silhouette(mesh: meshes.Mesh, R, t_mm, K, width: int, height: int) -> tuple:
+    """The unoccluded silhouette of a posed mesh, also where it leaves the image.
+
+    Returns:
+        (mask (height, width) bool inside the image, pixels of the whole silhouette (outside
+        the image too), bbox_obj [x, y, w, h] in image pixels, possibly reaching outside it).
+    """
+    n = SILHOUETTE_SUPERSAMPLING
+    pixels = geometry.project_posed_points(mesh.vertices, np.asarray(R), np.asarray(t_mm), K)
+    low = np.floor(pixels.min(axis=0)).astype(int) - 1
+    size = np.ceil(pixels.max(axis=0)).astype(int) + 2 - low
+    canvas = np.zeros((size[1] * n, size[0] * n), np.uint8)
+    sub = (pixels - low + 0.5) * n - 0.5  # pixel i spans [i - 0.5, i + 0.5]; sub-pixel j likewise
+    cv2.fillPoly(canvas, list(np.round(sub[mesh.faces] * 16).astype(np.int32)), 1, lineType=cv2.LINE_8, shift=4)
+    covered = canvas.reshape(size[1], n, size[0], n).mean(axis=(1, 3)) > 0.5
+    ys, xs = np.nonzero(covered)
+    xs, ys = xs + low[0], ys + low[1]
+    inside = (xs >= 0) & (xs < width) & (ys >= 0) & (ys < height)
+    mask = np.zeros((height, width), bool)
+    mask[ys[inside], xs[inside]] = True
+    return mask, int(len(xs)), bop_bbox(xs, ys)
+
+
+def bop_instance(obj, entry: dict, visible: np.ndarray, depth_mm: np.ndarray, spec: DatasetSpec) -> dict:
+    """One instance in the BOP layout: its scene_gt and scene_gt_info entries and its two masks.
+
+    Args:
+        obj: PreparedObject. entry: the scene's gt.yml entry (cam_R_m2c, cam_t_m2c, obj_id).
+        visible: (H, W) bool, the instance's visible pixels. depth_mm: (H, W) uint16.
+    """
+    R = np.asarray(entry["cam_R_m2c"], dtype=np.float64).reshape(3, 3)
+    full, count_all, bbox_obj = silhouette(obj.mesh, R, entry["cam_t_m2c"], np.asarray(spec.camera_K),
+                                           spec.width, spec.height)
+    full |= visible  # rasterisation and renderer differ by a pixel at edges: the visible part stays inside
+    count_visib = int(np.count_nonzero(visible))
+    count_all = max(count_all, int(np.count_nonzero(full)))
+    rows, cols = np.nonzero(visible)
+    return {
+        "gt": {"cam_R_m2c": list(entry["cam_R_m2c"]), "cam_t_m2c": list(entry["cam_t_m2c"]),
+               "obj_id": int(entry["obj_id"])},
+        "info": {"bbox_obj": bbox_obj, "bbox_visib": bop_bbox(cols, rows), "px_count_all": count_all,
+                 "px_count_valid": int(np.count_nonzero(depth_mm[full] > 0)), "px_count_visib": count_visib,
+                 "visib_fract": count_visib / count_all if count_all else 0.0},
+        "mask": full.astype(np.uint8) * 255,
+        "mask_visib": visible.astype(np.uint8) * 255,
+    }
+
+
+def visible_masks(result: dict) -> list:
+    """(H, W) bool visible pixels of each gt entry of a rendered image (linemod: the target's mask;
+    occlusion: its grey value in the merged mask)."""
+    if "merged_mask" in result:
+        return [result["merged_mask"] == OCCLUSION_OBJECTS[entry["obj_id"]][1] for entry in result["gt"]]
+    return [result["mask"] > 0]
+
+
+def write_bop_scene(root, objects, spec: DatasetSpec, folder_id: int, render, progress) -> list:
+    """train/SCENE and test/SCENE of one scene (SCENE = folder_id); returns its test targets.
+
+    Args:
+        render: callable(rng) -> a scene.render_*_image result.
+    """
+    by_id = {obj.spec.obj_id: obj for obj in objects}
+    train, test = split_ids(range(spec.num_images), spec.seed, folder_id, spec.train_fraction)
+    parts = {split: ids for split, ids in zip(BOP_SPLITS, (train, test)) if ids}
+    tables = {split: {"scene_gt": {}, "scene_camera": {}, "scene_gt_info": {}} for split in parts}
+    folders = {split: root / split / f"{folder_id:06d}" for split in parts}
+    for folder in folders.values():
+        make_folders(folder, ("rgb", "depth", "mask", "mask_visib"))
+    targets = []
+    for split, ids in parts.items():
+        folder, table = folders[split], tables[split]
+        for image_id in ids:
+            result = render(image_rng(spec.seed, folder_id, image_id))
+            write_png(folder / "rgb" / f"{image_id:06d}.png", result["rgb"])
+            write_png(folder / "depth" / f"{image_id:06d}.png", result["depth_mm"])
+            instances = [bop_instance(by_id[entry["obj_id"]], entry, visible, result["depth_mm"], spec)
+                         for entry, visible in zip(result["gt"], visible_masks(result))]
+            for gt_id, instance in enumerate(instances):
+                for kind in ("mask", "mask_visib"):
+                    write_png(folder / kind / f"{image_id:06d}_{gt_id:06d}.png", instance[kind])
+            key = str(image_id)
+            table["scene_gt"][key] = [instance["gt"] for instance in instances]
+            table["scene_gt_info"][key] = [instance["info"] for instance in instances]
+            table["scene_camera"][key] = info_entry(spec)
+            if split == "test":
+                targets.extend(image_targets(folder_id, image_id, instances))
+            progress()
+        for name, content in table.items():
+            write_json(folder / f"{name}.json", content)
+    return targets
+
+
+def image_targets(scene_id: int, im_id: int, instances) -> list:
+    """test_targets_bop19.json entries of one image: per object, its instances at least 10 % visible."""
+    counts = {}
+    for instance in instances:
+        if instance["info"]["visib_fract"] >= BOP_TARGET_MIN_VISIBILITY:
+            obj_id = instance["gt"]["obj_id"]
+            counts[obj_id] = counts.get(obj_id, 0) + 1
+    return [{"im_id": int(im_id), "inst_count": count, "obj_id": int(obj_id), "scene_id": int(scene_id)}
+            for obj_id, count in sorted(counts.items())]
+
+
+def symmetry_axis(info: dict) -> list:
+    """The model axis (unit (3,) list) whose bounding-box size differs most from the other two's mean."""
+    sizes = np.array([info[f"size_{a}"] for a in "xyz"])
+    gaps = [abs(sizes[i] - np.delete(sizes, i).mean()) for i in range(3)]
+    return [float(v) for v in np.eye(3)[int(np.argmax(gaps))]]
+
+
+def bop_model_info(obj) -> dict:
+    """The models_info.json entry of an object: diameter, min_*, size_* (mm), and its symmetry."""
+    entry = {key: round(float(value), 6) for key, value in obj.info.items()}
+    if obj.spec.symmetric:
+        entry["symmetries_continuous"] = [{"axis": symmetry_axis(obj.info), "offset": [0.0, 0.0, 0.0]}]
+    return entry
+
+
+def write_bop_models(root: pathlib.Path, objects) -> None:
+    """models/obj_OBJID.ply (mm) and models/models_info.json."""
+    models = root / "models"
+    models.mkdir(parents=True, exist_ok=True)
+    for obj in objects:
+        colour = np.round(np.asarray(obj.spec.rgba[:3]) * 255).astype(np.uint8)
+        meshes.write_ply(models / f"obj_{obj.spec.obj_id:06d}.ply", obj.mesh, colour)
+    write_json(models / "models_info.json", {str(obj.spec.obj_id): bop_model_info(obj) for obj in objects})
+
+
+def write_bop_dataset(root, renderer, objects, spec: DatasetSpec, progress) -> None:
+    """Every scene of spec in the BOP layout, then camera.json and test_targets_bop19.json."""
+    if spec.scene == "linemod":
+        targets = []
+        for obj in objects:
+            def render(rng, target=obj.spec.obj_id):
+                return scene.render_linemod_image(renderer, objects, target, rng, spec)
+            targets += write_bop_scene(root, objects, spec, obj.spec.obj_id, render, progress)
+    else:
+        targets = write_bop_scene(root, objects, spec, datasets.OCCLUSION_SCENE_ID,
+                                  lambda rng: scene.render_occlusion_image(renderer, objects, rng, spec), progress)
+    K = np.asarray(spec.camera_K)
+    write_json(root / "camera.json", {"cx": float(K[0, 2]), "cy": float(K[1, 2]), "depth_scale": 1.0,
+                                      "fx": float(K[0, 0]), "fy": float(K[1, 1]),
+                                      "height": int(spec.height), "width": int(spec.width)})
+    write_json(root / "test_targets_bop19.json", targets)
+
+
 # === Publishing ===
 
 
@@ -191,9 +388,14 @@ def generate_dataset(out, spec: DatasetSpec, overwrite: bool = False, progress=N
         with tempfile.TemporaryDirectory(prefix="epose-meshes-") as work:
             objects = [prepare_object(obj, pathlib.Path(work)) for obj in spec.objects]
             renderer = Renderer(objects, spec.width, spec.height, spec.camera_K, spec.params)
-            writer = write_linemod_scene if spec.scene == "linemod" else write_occlusion_scene
-            writer(tmp, renderer, objects, spec, _Counter(spec.total_images, progress))
-            write_models(tmp, objects)  # models and marker last: a partial folder never looks complete
+            counter = _Counter(spec.total_images, progress)
+            if spec.layout == "bop":
+                write_bop_dataset(tmp, renderer, objects, spec, counter)
+                write_bop_models(tmp, objects)
+            else:
+                writer = write_linemod_scene if spec.scene == "linemod" else write_occlusion_scene
+                writer(tmp, renderer, objects, spec, counter)
+                write_models(tmp, objects)  # models and marker last: a partial folder never looks complete
         write_yaml(tmp / INFO_FILE, spec.describe())
         publish(tmp, out, overwrite)
     except BaseException:

@@ -91,4 +91,4 @@ def test_the_test_generator_takes_the_runs_loss_points(linemod_root, tmp_path):
 
 def test_no_dataset_exits_2_naming_them(capsys):
     assert main(["--weights", "w.h5"]) == 2
-    assert "choose a dataset: linemod [PATH] | occlusion PATH | nuscenes DATAROOT | kitti ROOT" in capsys.readouterr().err
+    assert "choose a dataset: linemod [PATH] | occlusion PATH | nuscenes DATAROOT | kitti ROOT | bop PATH" in capsys.readouterr().err

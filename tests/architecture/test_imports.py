@@ -23,7 +23,8 @@ BELOW_APPLICATIONS = ("epose/core", "efficientpose", "generators", "eval")
 # Modules that must load without TensorFlow: the dataset readers and metrics
 # that a user without a GPU stack (or a devkit script) imports on their own.
 TENSORFLOW_FREE = ("generators.linemod", "generators.occlusion", "generators.kitti", "generators.nuscenes",
-                   "generators.registry", "eval.metrics", "eval.matching", "eval.aggregate", "eval.kitti",
+                   "generators.bop", "generators.registry", "eval.metrics", "eval.matching", "eval.aggregate",
+                   "eval.kitti", "eval.nuscenes_submission", "eval.bop_results",
                    "epose.core.geometry", "epose.core.drawing")
 
 

@@ -1,5 +1,6 @@
 """nuScenes: box geometry, frame transforms, visibility filtering, the generator."""
 
+import argparse
 import json
 import math
 
@@ -7,7 +8,7 @@ import numpy as np
 import pytest
 
 from epose.core import geometry
-from generators import driving, nuscenes
+from generators import driving, nuscenes, registry
 from generators import nuscenes_tables
 from tests import _driving_fixtures as fx
 
@@ -74,6 +75,20 @@ def test_box_moves_global_to_ego_to_camera():
     np.testing.assert_allclose(posed["rotation"][0], [[0, -1, 0], [0, 0, -1], [1, 0, 0]], atol=1e-12)
 
 
+def test_box_moves_camera_to_ego_to_global():
+    ego = {"translation": fx.EGO_TRANSLATION, "rotation": fx.YAW_90}
+    sensor = {"translation": fx.CAMERA_TRANSLATION, "rotation": fx.CAMERA_ROTATION}
+    heading = [[0, -1, 0], [0, 0, -1], [1, 0, 0]]  # box x along camera z (ego x)
+    posed = nuscenes.boxes_to_global([heading], [[-2.0, 0.5, 20.0]], ego, sensor)
+    # Camera (-2, 0.5, 20) is ego (21, 2, 1), which is global (10 - 2, 20 + 21, 1).
+    np.testing.assert_allclose(posed["translation"][0], [8.0, 41.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(posed["rotation"][0], geometry.quaternion_to_matrix(fx.YAW_90), atol=1e-12)
+    back = nuscenes.boxes_to_camera(posed["translation"], geometry.matrix_to_quaternion(posed["rotation"]),
+                                    ego, sensor)
+    np.testing.assert_allclose(back["rotation"][0], heading, atol=1e-12)
+    np.testing.assert_allclose(back["translation"][0], [-2.0, 0.5, 20.0], atol=1e-12)
+
+
 # === Tables and errors ===
 
 def test_unknown_version_and_missing_table(dataroot, tmp_path):
@@ -129,15 +144,95 @@ def test_visibility_counts_and_kept_box(dataroot):
 
 
 def test_filter_rules_are_configurable(dataroot):
-    loose = nuscenes.VisibilityFilter(min_visibility="v0-40", min_points=0, min_inside_fraction=0.0)
+    loose = nuscenes.VisibilityFilter(min_visibility="v0-40", min_points=0, min_inside_fraction=0.0,
+                                      box_visibility="area")
     data = nuscenes.load_dataset(dataroot, split="mini_train", box_filter=loose)
     assert data["drop_counts"] == {
         "class": 1, "visibility": 0, "num_points": 0, "behind_camera": 1, "outside_image": 0, "kept": 4,
     }
+    # "none" tests nothing: the box behind the camera and the one beside the image stay.
+    everything = nuscenes.VisibilityFilter(min_visibility="1", min_points=0, box_visibility="none")
+    data = nuscenes.load_dataset(dataroot, split="mini_train", box_filter=everything)
+    assert data["drop_counts"] == {
+        "class": 1, "visibility": 0, "num_points": 0, "behind_camera": 0, "outside_image": 0, "kept": 5,
+    }
+    assert "ann-car_behind" in data["annotations"][0]["tokens"]
     with pytest.raises(ValueError, match="Unknown nuScenes visibility '5'"):
         nuscenes.VisibilityFilter(min_visibility="5")
     with pytest.raises(ValueError, match="min_inside_fraction"):
         nuscenes.VisibilityFilter(min_inside_fraction=1.5)
+    with pytest.raises(ValueError, match=r"Unknown box_visibility 'half'; use one of \['any', 'all', 'none', 'area'\]"):
+        nuscenes.VisibilityFilter(box_visibility="half")
+
+
+# === The in-image rule (hand-made cubes; K: f 100 px, centre (80, 45), image 160 x 90) ===
+
+def _cube(centre, extents):
+    """(1, 8, 3) corners of an axis-aligned box (extents along camera x, y, z) in the camera frame, metres."""
+    return geometry.posed_corners(np.broadcast_to(extents, 3), np.eye(3), centre)[None]
+
+
+def _levels(corners):
+    """{box_visibility: whether the one box is kept}."""
+    kept = {}
+    for level in nuscenes.BOX_VISIBILITY_LEVELS:
+        outcome = nuscenes.box_in_image(corners, fx.NUSCENES_K, fx.NUSCENES_IMAGE_SIZE, level)
+        kept[level] = bool(outcome["in_front"][0] and outcome["in_image"][0])
+    return kept
+
+
+def test_box_inside_the_image_passes_every_level():
+    assert _levels(_cube([0.0, 0.0, 10.0], 2.0)) == {"any": True, "all": True, "none": True, "area": True}
+
+
+def test_box_half_outside_the_image():
+    # x 7..9 m, z 9..11 m: u = 80 + 100 x / z runs from 143.6 (inside) to 180 (beyond the edge at 160);
+    # the projected box keeps (160 - 143.6) / (180 - 143.6) = 45 % of its area inside.
+    corners = _cube([8.0, 0.0, 10.0], 2.0)
+    outcome = nuscenes.box_in_image(corners, fx.NUSCENES_K, fx.NUSCENES_IMAGE_SIZE, "any")
+    np.testing.assert_allclose(outcome["projection"]["inside_fraction"], [(80 - 700 / 11) / (100 - 700 / 11)])
+    assert 0 < outcome["seen_corners"].sum() < 8
+    assert _levels(corners) == {"any": True, "all": False, "none": True, "area": False}
+
+
+def test_box_behind_and_across_the_camera():
+    assert _levels(_cube([0.0, 0.0, -5.0], 2.0)) == {"any": False, "all": False, "none": True, "area": False}
+    # z -0.5..1.5: the four far corners are seen (u = 80 +- 66.7, v = 45 +- 16.7 from 1.5 m), but not
+    # every corner is 0.1 m in front of the camera. Corner z signs in the devkit's order: + + - - + + - -.
+    across = _cube([0.0, 0.0, 0.5], [2.0, 0.5, 2.0])
+    outcome = nuscenes.box_in_image(across, fx.NUSCENES_K, fx.NUSCENES_IMAGE_SIZE, "any")
+    assert outcome["seen_corners"][0].tolist() == [True, True, False, False, True, True, False, False]
+    assert _levels(across) == {"any": False, "all": False, "none": True, "area": False}
+
+
+def test_a_corner_counts_as_seen_only_deeper_than_one_metre():
+    # z 0.8..1.0: in front (> 0.1 m) and inside the image, but no corner deeper than 1 m.
+    near = _cube([0.0, 0.0, 0.9], 0.2)
+    assert _levels(near) == {"any": False, "all": False, "none": True, "area": True}
+    assert _levels(_cube([0.0, 0.0, 1.2], 0.2)) == {"any": True, "all": True, "none": True, "area": True}
+
+
+def test_seen_corners_are_strictly_inside():
+    # A flat square at z = 10 whose corners project to u = 80 +- 80, v = 45 +- 45: on the image border.
+    corners = np.array([[[x, y, 10.0] for x in (-8.0, 8.0) for y in (-4.5, 4.5)] * 2])
+    outcome = nuscenes.box_in_image(corners, fx.NUSCENES_K, fx.NUSCENES_IMAGE_SIZE, "any")
+    assert not outcome["seen_corners"].any() and not outcome["in_image"][0]
+
+
+def test_label_order_is_the_devkits():
+    assert nuscenes.DETECTION_CLASSES == (
+        "car", "truck", "bus", "trailer", "construction_vehicle", "pedestrian", "motorcycle", "bicycle",
+        "traffic_cone", "barrier",
+    )
+
+
+def test_generator_labels_and_sample_tokens(dataroot):
+    generator = nuscenes.NuScenesGenerator(dataroot, split=None, image_size=128, verbose=False)
+    assert generator.class_to_name[0] == "car" and generator.class_to_name[9] == "barrier"
+    assert generator.load_annotations(0)["labels"].tolist() == [0]  # the car of sample S1
+    assert generator.load_annotations(1)["labels"].tolist() == [2]  # the bus of sample S2
+    assert generator.sample_tokens == ["s1", "s2"]
+    assert nuscenes.load_dataset(dataroot, split="mini_val")["sample_tokens"] == ["s2"]
 
 
 def test_category_mapping_and_priors():
@@ -193,3 +288,16 @@ def test_generator_in_millimetres(dataroot):
         nuscenes.NuScenesGenerator(dataroot, split="mini_val", verbose=False, points="mesh")
     with pytest.raises(ValueError, match="Unknown nuScenes detection classes \\['dog'\\]"):
         nuscenes.NuScenesGenerator(dataroot, split="mini_val", verbose=False, classes=("dog",))
+
+
+def test_box_visibility_option_of_the_subcommand(dataroot):
+    parser = argparse.ArgumentParser(prog="test")
+    registry.add_dataset_subcommands(parser, "test")
+    assert parser.parse_args(["nuscenes", str(dataroot)]).box_visibility == "any"
+    args = parser.parse_args(["nuscenes", str(dataroot), "--box-visibility", "none", "--val-split", "mini_train",
+                              "--min-visibility", "1"])
+    generator = registry.create_generator(args, "test", image_size=128, points="cube", verbose=False)
+    assert generator.box_filter.box_visibility == "none"
+    assert generator.drop_counts["behind_camera"] == 0 and generator.drop_counts["outside_image"] == 0
+    with pytest.raises(SystemExit):
+        parser.parse_args(["nuscenes", str(dataroot), "--box-visibility", "half"])

@@ -17,15 +17,17 @@ from tests._linemod_fixture import make_linemod
 EXPECTED_DEFAULTS = {
     "linemod": {"linemod_path": None, "object_id": None},
     "nuscenes": {"version": "v1.0-mini", "train_split": "mini_train", "val_split": "mini_val",
-                 "cameras": ["CAM_FRONT"], "classes": None, "min_visibility": "2"},
+                 "cameras": ["CAM_FRONT"], "classes": None, "min_visibility": "2", "box_visibility": "any"},
     "kitti": {"train_split": "train", "val_split": "val", "classes": None},
 }
 EXPECTED_OPTIONS = {
     "linemod": {"-h", "--help", "--object-id"},
     "occlusion": {"-h", "--help"},
     "nuscenes": {"-h", "--help", "--version", "--train-split", "--val-split", "--cameras", "--classes",
-                 "--min-visibility"},
+                 "--min-visibility", "--box-visibility"},
     "kitti": {"-h", "--help", "--train-split", "--val-split", "--classes"},
+    "bop": {"-h", "--help", "--split", "--test-split", "--object-ids", "--scene-ids", "--min-visibility",
+            "--targets", "--models"},
 }
 
 
@@ -39,9 +41,9 @@ def _args(dataset_type, **values):
     return argparse.Namespace(dataset_type=dataset_type, **values)
 
 
-def test_the_registry_knows_the_four_datasets_in_order():
-    assert list(registry.DATASETS) == ["linemod", "occlusion", "nuscenes", "kitti"]
-    assert registry.DATASET_USAGE == "linemod [PATH] | occlusion PATH | nuscenes DATAROOT | kitti ROOT"
+def test_the_registry_knows_the_five_datasets_in_order():
+    assert list(registry.DATASETS) == ["linemod", "occlusion", "nuscenes", "kitti", "bop"]
+    assert registry.DATASET_USAGE == "linemod [PATH] | occlusion PATH | nuscenes DATAROOT | kitti ROOT | bop PATH"
     for name, entry in registry.DATASETS.items():
         assert entry.name == name and registry.dataset_entry(name) is entry
 

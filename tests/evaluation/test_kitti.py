@@ -1,4 +1,4 @@
-"""KITTI: label and calib files, poses, difficulty, 3D IoU, AP|R40, the generator."""
+"""KITTI: label and calib files, poses, difficulty, 3D IoU, the generator."""
 
 import math
 
@@ -49,60 +49,7 @@ def test_iou_square_footprint_turned_90_degrees_is_identical():
     np.testing.assert_allclose(kitti_eval.box3d_iou_matrix([square, CAR], [square]), [[1.0], [0.0]])
 
 
-# === AP|R40 ===
-
-def _gt(boxes, names=None):
-    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
-    n = len(boxes)
-    return {
-        "name": np.array(names or ["Car"] * n, dtype=object),
-        "bbox": np.tile([0.0, 0.0, 50.0, 60.0], (n, 1)),  # 60 px high: easy
-        "truncated": np.zeros(n), "occluded": np.zeros(n, dtype=int),
-        "location": boxes[:, :3], "dimensions": boxes[:, 3:6], "rotation_y": boxes[:, 6],
-    }
-
-
-def _pred(boxes, scores, names=None):
-    objects = _gt(boxes, names)
-    objects["score"] = np.asarray(scores, dtype=np.float64)
-    return objects
-
-
-def test_ap_on_a_toy_set():
-    car_a, car_b, car_c = CAR, CAR + [5, 0, 0, 0, 0, 0, 0], CAR + [0, 0, 10, 0, 0, 0, 0]
-    ground_truth = [_gt([car_a, car_b]), _gt([car_c])]
-    # Two hits (0.9, 0.8), one false positive scored higher (0.95), car_b missed.
-    predictions = [_pred([car_a, car_a + [30, 0, 0, 0, 0, 0, 0]], [0.9, 0.95]), _pred([car_c], [0.8])]
-    result = kitti_eval.evaluate_kitti(predictions, ground_truth, classes=("Car",))
-    # Points (recall 1/3, precision 1/2) and (2/3, 2/3): recalls 1/40..26/40 get 2/3.
-    assert result["ap_3d"]["Car"]["moderate"] == pytest.approx(26 / 40 * 2 / 3 * 100)
-    assert result["num_ground_truth"]["Car"] == {"easy": 3, "moderate": 3, "hard": 3}
-    perfect = kitti_eval.evaluate_kitti(
-        {"a": _pred([car_a, car_b], [0.9, 0.7]), "b": _pred([car_c], [0.8])},
-        {"a": ground_truth[0], "b": ground_truth[1]},
-        classes=("Car",),
-    )
-    assert perfect["ap_3d"]["Car"]["easy"] == pytest.approx(100.0)
-    assert perfect["mean_ap_3d"]["hard"] == pytest.approx(100.0)
-
-
-def test_ap_ignores_neighbour_classes_and_hard_boxes():
-    ground_truth = [_gt([CAR, CAR + [8, 0, 0, 0, 0, 0, 0]], names=["Car", "Van"])]
-    ground_truth[0]["occluded"][0] = 2  # the car is hard only
-    predictions = [_pred([CAR, CAR + [8, 0, 0, 0, 0, 0, 0]], [0.9, 0.8])]
-    result = kitti_eval.evaluate_kitti(predictions, ground_truth, classes=("Car", "Pedestrian"))
-    assert math.isnan(result["ap_3d"]["Car"]["easy"])  # no easy car: NaN, the van is no FP
-    assert result["ap_3d"]["Car"]["hard"] == pytest.approx(100.0)
-    assert math.isnan(result["ap_3d"]["Pedestrian"]["hard"])
-    assert result["mean_ap_3d"]["hard"] == pytest.approx(100.0)
-    # A loose detection: IoU 1/3 misses Car's 0.7 but a 0.3 threshold takes it.
-    ry = CAR[6]
-    shifted = _pred([CAR + [2 * math.cos(ry), 0, -2 * math.sin(ry), 0, 0, 0, 0]], [0.5])
-    gt = [_gt([CAR])]
-    assert kitti_eval.evaluate_kitti([shifted], gt, classes=("Car",))["ap_3d"]["Car"]["easy"] == 0.0
-    loose = kitti_eval.evaluate_kitti([shifted], gt, classes=("Car",), min_overlaps={"Car": 0.3})
-    assert loose["ap_3d"]["Car"]["easy"] == pytest.approx(100.0)
-
+# The devkit's AP (thresholds, ignoring, DontCare, AOS, the CLI): test_kitti_official.py.
 
 def test_difficulty_levels():
     levels = kitti_eval.difficulty_levels([50, 30, 30, 50, 20], [0, 1, 2, 3, 0], [0.0, 0.2, 0.45, 0.0, 0.0])
@@ -194,7 +141,42 @@ def test_ground_truth_evaluates_against_itself(root):
     generator = kitti.KittiGenerator(root, split="training", verbose=False, image_size=128)
     predictions = [dict(objects, score=np.ones(len(objects["name"]))) for objects in generator.ground_truth]
     result = kitti_eval.evaluate_kitti(predictions, generator.ground_truth)
-    assert result["ap_3d"]["Car"]["easy"] == pytest.approx(100.0)
-    assert result["ap_3d"]["Pedestrian"]["moderate"] == pytest.approx(100.0)
-    assert result["ap_3d"]["Cyclist"]["hard"] == pytest.approx(100.0)
+    # Every box found at full precision, but with 1 or 2 boxes the devkit has only 1 or 2
+    # thresholds: positions 0 (and 1) of the curve hold precision 1, the rest 0.
+    assert result["num_ground_truth"]["Car"]["easy"] == 2
+    for metric in kitti_eval.BOX_METRICS:
+        np.testing.assert_array_equal(result["curves"]["Car"][metric]["easy"][:3], [1.0, 1.0, 0.0])
+        assert result["ap"][f"Car_{metric}_AP40_easy"] == pytest.approx(1 / 40 * 100)  # position 1
+        assert result["ap"][f"Car_{metric}_AP11_easy"] == pytest.approx(1 / 11 * 100)
+    assert result["ap_3d"]["Pedestrian"]["moderate"] == pytest.approx(1 / 40 * 100)
+    assert result["ap_3d"]["Cyclist"]["hard"] == 0.0  # one box: only position 0, which AP|R40 leaves out
+    assert result["ap"]["Cyclist_3D_AP11_hard"] == pytest.approx(1 / 11 * 100)
     assert math.isnan(result["ap_3d"]["Cyclist"]["easy"])
+    # The DontCare line, used here as a detection, has the devkit's invalid alpha -10: no AOS at all.
+    assert not result["evaluated"]["Car"]["AOS"] and math.isnan(result["ap"]["Car_AOS_AP11_easy"])
+
+
+class _OneCarModel:
+    """A stand-in prediction model: one car at the fixture's first car pose, on every image."""
+
+    def predict_on_batch(self, inputs):
+        boxes = np.array([[[10.0, 20.0, 30.0, 40.0]]])  # network-input pixels
+        rotations = np.array([[[0.0, 0.3 / math.pi, 0.0]]])  # axis-angle / pi: rotation_y 0.3
+        translations = np.array([[[1.06, 0.75, 20.0]]])  # cube centre in camera 2's frame, m
+        return [boxes, np.array([[0.9]]), np.array([[0]]), rotations, translations]
+
+
+def test_evaluate_generator_writes_devkit_label_files(root, tmp_path):
+    generator = kitti.KittiGenerator(root, split="training", verbose=False, image_size=128, shuffle=False)
+    result = kitti_eval.evaluate_generator(_OneCarModel(), generator, score_threshold=0.5,
+                                           label_dir=tmp_path / "data")
+    assert result["num_ground_truth"]["Car"]["easy"] == 2 and "Car_3D_AP40_easy" in result["ap"]
+    written = kitti_eval.read_label_folder(tmp_path / "data", detections=True)
+    assert sorted(written) == ["000000", "000001", "000002"]
+    car = {key: value[0] for key, value in written["000000"].items()}
+    assert car["name"] == "Car" and car["score"] == pytest.approx(0.9)
+    # Image scale 128 / 200: the box back in image pixels; the centre back to the bottom face.
+    np.testing.assert_allclose(car["bbox"], np.array([10.0, 20.0, 30.0, 40.0]) / 0.64, atol=1e-6)
+    np.testing.assert_allclose(car["location"][[0, 2]], [1.0, 20.0], atol=1e-6)
+    assert car["location"][1] == pytest.approx(0.75 + generator.get_class_priors()[0][1] / 2, abs=1e-6)
+    assert car["rotation_y"] == pytest.approx(0.3, abs=1e-6)
