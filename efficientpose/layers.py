@@ -13,6 +13,7 @@ import keras
 import tensorflow as tf
 from keras import ops
 
+from efficientpose.rotations import to_axis_angle_over_pi
 from epose.core.anchors import AnchorParameters, anchors_for_shape
 from epose.core.outputs import INFERENCE_SCORE_THRESHOLD, MAX_DETECTIONS, NMS_THRESHOLD
 
@@ -221,6 +222,25 @@ class ScaleActivation(keras.layers.Layer):
 
     def get_config(self):
         return {**super().get_config(), "mode": self.mode, "offset": self.offset}
+
+
+@keras.saving.register_keras_serializable(package=_PACKAGE)
+class RotationToAxisAngle(keras.layers.Layer):
+    """The rotation head's 6D output as the original's axis-angle / pi.
+
+    The prediction outputs and every export keep the original's rotation
+    form; this layer sits between a 6D rotation head and the detection filter.
+
+    Input: (B, A, 6), offsets of the first two matrix columns from the
+    identity's (``efficientpose.rotations.six_d_to_matrix``).
+    Output: (B, A, 3), axis-angle in radians divided by pi.
+    """
+
+    def call(self, six_d):
+        return to_axis_angle_over_pi(six_d, 6)
+
+    def compute_output_shape(self, input_shape):
+        return tuple(input_shape[:-1]) + (3,)
 
 
 def filter_detections(

@@ -39,13 +39,22 @@ Differences from the originals:
 
 from __future__ import annotations
 
-import math
-
 import keras
 import numpy as np
 import tensorflow as tf
 
-from epose.core.outputs import transformation_target_layout, transformation_target_width, transformation_width
+from efficientpose.rotations import axis_angle_to_matrix, rotation_matrix
+from epose.core.config import ROTATION_PARAMETERS
+from epose.core.outputs import (
+    NUM_ROTATION_PARAMETERS,
+    transformation_target_layout,
+    transformation_target_width,
+    transformation_width,
+)
+
+__all__ = ["DEFAULT_LOSS_WEIGHTS", "ORIGINAL_FOCAL_GAMMA", "FocalLoss", "SmoothL1Loss", "TransformationLoss",
+           "add_distance", "add_s_distance", "axis_angle_to_matrix", "build_losses", "extent_log_error",
+           "transform_points"]
 
 # Loss weights of the original training script, by output name.
 DEFAULT_LOSS_WEIGHTS = {"classification": 1.0, "regression": 1.0, "transformation": 0.02}
@@ -58,9 +67,6 @@ SYMMETRIC_LOSSES = ("add_s", "add_s_volume")
 
 # Anchor states in the last column of every target.
 _IGNORE, _BACKGROUND, _POSITIVE = -1.0, 0.0, 1.0
-
-# Below this squared angle (rad^2) Rodrigues' coefficients use their Taylor series.
-_SMALL_ANGLE_SQUARED = 1e-6
 
 
 def _anchor_state(y_true):
@@ -80,44 +86,12 @@ def _safe_sqrt(x):
     return tf.where(positive, tf.sqrt(tf.where(positive, x, tf.ones_like(x))), tf.zeros_like(x))
 
 
-def axis_angle_to_matrix(axis_angle):
-    """Rotation matrices from axis-angle vectors (Rodrigues' formula).
-
-    ``R = I + a K + b K^2`` with ``K`` the cross-product matrix of the
-    axis-angle vector ``v`` (not normalised), ``theta = |v|``,
-    ``a = sin(theta) / theta`` and ``b = (1 - cos(theta)) / theta^2``. Near
-    ``theta = 0`` both coefficients switch to their Taylor series, so values
-    and gradients stay finite at the zero rotation.
-
-    Args:
-        axis_angle: float tensor (..., 3). Rotation vector in radians
-            (axis times angle).
-
-    Returns:
-        Float tensor (..., 3, 3), rotating column vectors: ``x' = R x``.
-    """
-    v = tf.convert_to_tensor(axis_angle)
-    theta_sq = tf.reduce_sum(tf.square(v), axis=-1)
-    small = theta_sq < _SMALL_ANGLE_SQUARED
-    safe_sq = tf.where(small, tf.ones_like(theta_sq), theta_sq)
-    theta = tf.sqrt(safe_sq)
-    a = tf.where(small, 1.0 - theta_sq / 6.0, tf.sin(theta) / theta)
-    b = tf.where(small, 0.5 - theta_sq / 24.0, (1.0 - tf.cos(theta)) / safe_sq)
-
-    x, y, z = v[..., 0], v[..., 1], v[..., 2]
-    zero = tf.zeros_like(x)
-    k = tf.stack([zero, -z, y, z, zero, -x, -y, x, zero], axis=-1)
-    k = tf.reshape(k, tf.concat([tf.shape(v)[:-1], [3, 3]], axis=0))
-    eye = tf.eye(3, dtype=v.dtype)
-    return eye + a[..., None, None] * k + b[..., None, None] * tf.matmul(k, k)
-
-
-def transform_points(points, axis_angle, translation, scale=None):
+def transform_points(points, rotation, translation, scale=None):
     """Scales, rotates and translates point sets: ``R (points * scale) + t``.
 
     Args:
         points: float tensor (N, P, 3). Points in the object frame (mm).
-        axis_angle: float tensor (N, 3). Rotation vectors, radians.
+        rotation: float tensor (N, 3, 3). Rotation matrices.
         translation: float tensor (N, 3). Translations (mm).
         scale: float tensor (N, 3) or None. Per-axis scale of the points
             (unitless); None means 1.
@@ -127,7 +101,6 @@ def transform_points(points, axis_angle, translation, scale=None):
     """
     if scale is not None:
         points = points * scale[:, None, :]
-    rotation = axis_angle_to_matrix(axis_angle)
     return tf.einsum("nij,npj->npi", rotation, points) + translation[:, None, :]
 
 
@@ -308,18 +281,21 @@ class TransformationLoss(keras.losses.Loss):
         model_points: array-like (num_classes, P, 3), float. Prior points of
             each class in the object frame (mm): cube corners or mesh samples,
             the same number P for every class, no padding.
-        num_rotation_parameters: int. Only 3 (axis-angle / pi) is supported.
+        num_rotation_parameters: int. The form of the predicted rotation: 3
+            (axis-angle / pi, the original's) or 6 (the continuous 6D form of
+            ``efficientpose.rotations``). The targets are axis-angle in both cases.
         scale_subnet: bool. Whether the output and the targets carry a scale.
         symmetric_loss: str. ``"add_s"`` or ``"add_s_volume"``.
         volume_weight: float >= 0. Weight of the extent term of
             ``"add_s_volume"``.
 
     Call:
-        y_true: (B, A, W + 3), W = ``transformation_width(...)``: rotation
+        y_true: (B, A, T + 3), T = ``transformation_width(scale_subnet)``: rotation
             (3, axis-angle in radians divided by pi), scale (3, only with
             ``scale_subnet``), translation (3, mm, camera frame), is_symmetric
             (0/1), class id, anchor state.
-        y_pred: (B, A, W): rotation (3, axis-angle / pi), scale (3, only with
+        y_pred: (B, A, W), W = ``self.width``: rotation (3, axis-angle / pi,
+            or 6, the 6D form), scale (3, only with
             ``scale_subnet``), translation (3, mm).
         Returns a scalar (mm).
     """
@@ -343,9 +319,10 @@ class TransformationLoss(keras.losses.Loss):
             )
         if not np.all(np.isfinite(points)):
             raise ValueError("model_points contains NaN or infinite values.")
-        if num_rotation_parameters != 3:
+        if num_rotation_parameters not in ROTATION_PARAMETERS.values():
             raise ValueError(
-                f"num_rotation_parameters ({num_rotation_parameters}) is not supported; only 3 (axis-angle) is."
+                f"num_rotation_parameters ({num_rotation_parameters}) must be one of {sorted(ROTATION_PARAMETERS.values())}: "
+                "3 for axis-angle, 6 for the 6D form."
             )
         if symmetric_loss not in SYMMETRIC_LOSSES:
             raise ValueError(f"symmetric_loss ({symmetric_loss!r}) must be one of {SYMMETRIC_LOSSES}.")
@@ -367,11 +344,11 @@ class TransformationLoss(keras.losses.Loss):
         """Channels W of ``y_pred``."""
         return transformation_width(self.scale_subnet, self.num_rotation_parameters)
 
-    def _split(self, tensor):
-        """Named slices of a (N, >= W) transformation: rotation (radians), scale (None without one), translation."""
-        layout = transformation_target_layout(self.scale_subnet, self.num_rotation_parameters)
+    def _split(self, tensor, num_rotation_parameters):
+        """Named slices of a (N, >= W) transformation: rotation (N, 3, 3), scale (None without one), translation."""
+        layout = transformation_target_layout(self.scale_subnet, num_rotation_parameters)
         return {
-            "rotation": tensor[:, layout["rotation"]] * math.pi,
+            "rotation": rotation_matrix(tensor[:, layout["rotation"]], num_rotation_parameters),
             "scale": tensor[:, layout["scale"]] if self.scale_subnet else None,
             "translation": tensor[:, layout["translation"]],
         }
@@ -380,20 +357,20 @@ class TransformationLoss(keras.losses.Loss):
         width = self.width
         if y_pred.shape[-1] is not None and y_pred.shape[-1] != width:
             raise ValueError(f"y_pred has {y_pred.shape[-1]} channels; this loss expects {width}.")
-        target_width = transformation_target_width(self.scale_subnet, self.num_rotation_parameters)
+        target_width = transformation_target_width(self.scale_subnet)
         if y_true.shape[-1] is not None and y_true.shape[-1] != target_width:
             raise ValueError(f"y_true has {y_true.shape[-1]} channels; this loss expects {target_width}.")
 
-        layout = transformation_target_layout(self.scale_subnet, self.num_rotation_parameters)
+        layout = transformation_target_layout(self.scale_subnet)
         positive = tf.where(tf.equal(_anchor_state(y_true), _POSITIVE))
-        true = tf.gather_nd(y_true, positive)  # (N, W + 3)
+        true = tf.gather_nd(y_true, positive)  # (N, T + 3)
         pred = tf.gather_nd(y_pred, positive)  # (N, W)
         is_symmetric = tf.round(true[:, layout["is_symmetric"]][:, 0]) > 0.5
         class_ids = tf.cast(tf.round(true[:, layout["class_id"]][:, 0]), tf.int32)
 
         prior = tf.gather(tf.constant(self.model_points, dtype=y_pred.dtype), class_ids)  # (N, P, 3)
-        t = self._split(true)
-        p = self._split(pred)
+        t = self._split(true, NUM_ROTATION_PARAMETERS)
+        p = self._split(pred, self.num_rotation_parameters)
         points_true = transform_points(prior, t["rotation"], t["translation"], t["scale"])
         points_pred = transform_points(prior, p["rotation"], p["translation"], p["scale"])
 
@@ -429,7 +406,7 @@ class TransformationLoss(keras.losses.Loss):
 
 
 def build_losses(model_points, scale_subnet=False, symmetric_loss="add_s", volume_weight=1.0,
-                 focal_gamma=ORIGINAL_FOCAL_GAMMA):
+                 focal_gamma=ORIGINAL_FOCAL_GAMMA, num_rotation_parameters=NUM_ROTATION_PARAMETERS):
     """The ``loss`` dict for ``model.compile``, keyed by output name.
 
     Args:
@@ -439,6 +416,7 @@ def build_losses(model_points, scale_subnet=False, symmetric_loss="add_s", volum
         volume_weight: float. Extent-term weight of ``"add_s_volume"``.
         focal_gamma: float. Focal exponent; the original trains with
             ``ORIGINAL_FOCAL_GAMMA`` (1.5).
+        num_rotation_parameters: int. The model's rotation form, 3 or 6.
 
     Returns:
         dict: ``{"classification": FocalLoss, "regression": SmoothL1Loss,
@@ -450,6 +428,7 @@ def build_losses(model_points, scale_subnet=False, symmetric_loss="add_s", volum
         "regression": SmoothL1Loss(),
         "transformation": TransformationLoss(
             model_points,
+            num_rotation_parameters=num_rotation_parameters,
             scale_subnet=scale_subnet,
             symmetric_loss=symmetric_loss,
             volume_weight=volume_weight,

@@ -24,6 +24,7 @@ from efficientpose.layers import (
     FilterDetections,
     RegressBoxes,
     RegressTranslation,
+    RotationToAxisAngle,
     ScaleActivation,
 )
 from efficientpose.losses import DEFAULT_LOSS_WEIGHTS, ORIGINAL_FOCAL_GAMMA, build_losses
@@ -220,7 +221,10 @@ class EfficientPoseModel(keras.Model):
             boxes = ClipBoxes(size, name="clipped_boxes", **_FLOAT32)(boxes)
             names = ["classification", "rotation", "translation"] + (
                 ["scaling"] if self._model_config.scale_subnet else [])
-            self._views.filter_inputs = [boxes] + [self.get_layer(name).output for name in names]
+            tensors = {name: self.get_layer(name).output for name in names}
+            if self._model_config.num_rotation_parameters != 3:
+                tensors["rotation"] = RotationToAxisAngle(name="rotation_axis_angle", **_FLOAT32)(tensors["rotation"])
+            self._views.filter_inputs = [boxes] + [tensors[name] for name in names]
         return self._views.filter_inputs
 
     # === Prediction ===
@@ -270,6 +274,7 @@ class EfficientPoseModel(keras.Model):
                     "pass model_points= (num_classes, num_points, 3) in mm, e.g. "
                     "generator.get_all_3d_model_points_array_for_loss(), or pass an explicit loss=.")
             loss = build_losses(model_points, scale_subnet=self._model_config.scale_subnet,
+                                num_rotation_parameters=self._model_config.num_rotation_parameters,
                                 symmetric_loss=symmetric_loss, volume_weight=volume_weight,
                                 focal_gamma=ORIGINAL_FOCAL_GAMMA)
         elif model_points is not None:

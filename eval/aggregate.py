@@ -74,6 +74,9 @@ class ClassMatches:
         rotation_error: (M,) degrees.
         translation_error: (M,) data units.
         projection_error: (M,) mean 2D reprojection error, pixels.
+        size_error: (M,) or (0,) without a predicted scale: mean over the three
+            axes of |predicted - true size| / true size, percent.
+        volume_ratio: (M,) or (0,): predicted / true volume (unitless).
     """
 
     num_annotations: int
@@ -84,6 +87,8 @@ class ClassMatches:
     rotation_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
     translation_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
     projection_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    size_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    volume_ratio: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def __post_init__(self):
         self.scores = _vector(self.scores)
@@ -101,10 +106,35 @@ class ClassMatches:
                     f"{name} must have one value per matched detection ({matched}), got {values.shape[0]}."
                 )
             setattr(self, name, values)
+        for name in ("size_error", "volume_ratio"):
+            values = _vector(getattr(self, name))
+            if values.shape[0] not in (0, matched):
+                raise ValueError(
+                    f"{name} must have one value per matched detection ({matched}) or none, got {values.shape[0]}."
+                )
+            setattr(self, name, values)
         if not 0 <= matched <= self.num_annotations:
             raise ValueError(
                 f"{matched} matched detections cannot exceed the {self.num_annotations} annotations."
             )
+
+
+def size_errors(scale_pred, scale_true):
+    """Size error (N,) in percent and volume ratio (N,) of predicted against true scales.
+
+    Args:
+        scale_pred, scale_true: (N, 3) per-axis sizes relative to the class prior
+            (unitless; the prior's size cancels out of both figures).
+    Returns:
+        (mean over axes of |pred - true| / true * 100, prod(pred) / prod(true)).
+    """
+    scale_pred, scale_true = np.asarray(scale_pred, np.float64), np.asarray(scale_true, np.float64)
+    if scale_pred.shape != scale_true.shape or scale_pred.shape[-1:] != (3,):
+        raise ValueError(f"scales must both be (N, 3), got {scale_pred.shape} and {scale_true.shape}.")
+    if np.any(scale_true <= 0):
+        raise ValueError("true scales must be > 0.")
+    error = np.mean(np.abs(scale_pred - scale_true) / scale_true, axis=-1) * 100.0
+    return error, np.prod(scale_pred, axis=-1) / np.prod(scale_true, axis=-1)
 
 
 def _accuracy(errors, bound, num_annotations):
@@ -157,6 +187,8 @@ def _class_metrics(m: ClassMatches, diameter, symmetric, thr: Thresholds, grid):
         ("ADD-S_error", m.add_s),
         ("ADD(-S)_error", mixed),
         ("projection_error", m.projection_error),
+        ("size_error_percent", m.size_error),
+        ("volume_ratio", m.volume_ratio),
     ):
         metrics[f"mean_{key}"], metrics[f"std_{key}"] = _stats(values)
     curves = {

@@ -20,7 +20,7 @@ import numpy as np
 from epose.core import geometry
 from epose.core.outputs import EVALUATION_SCORE_THRESHOLD, MAX_DETECTIONS
 from eval import metrics
-from eval.aggregate import ClassMatches, Thresholds, aggregate
+from eval.aggregate import ClassMatches, Thresholds, aggregate, size_errors
 from eval.detections import Detections, filtered_model, interpret_outputs, predict, select_detections
 from eval.generator_view import Annotations, GeneratorView, read_annotations
 from eval.matching import match_detections
@@ -60,6 +60,9 @@ class _ClassAccumulator:
         t_pred, t_gt = np.array(self.pred_t), np.array(self.gt_t)
         scale = np.array(self.pred_scale) if has_pred_scale else None
         scale_gt = np.array(self.gt_scale) if has_gt_scale else None
+        # Without a predicted scale the size is the prior's: no size figure.
+        size_error, volume_ratio = (size_errors(scale, np.ones_like(scale) if scale_gt is None else scale_gt)
+                                    if has_pred_scale else (np.zeros(0), np.zeros(0)))
         return ClassMatches(
             self.num_annotations, scores, hits,
             add=metrics.add(R_pred, t_pred, R_gt, t_gt, points, scale, scale_gt),
@@ -68,6 +71,7 @@ class _ClassAccumulator:
             translation_error=metrics.translation_error(t_pred, t_gt),
             projection_error=metrics.projection_error_2d(
                 R_pred, t_pred, R_gt, t_gt, points, np.array(self.camera), scale, scale_gt),
+            size_error=size_error, volume_ratio=volume_ratio,
         )
 
 
@@ -139,8 +143,9 @@ def evaluate(prediction_model, generator, score_threshold=EVALUATION_SCORE_THRES
         "5cm_5deg", "2D_projection", "mAP", "AUC_ADD-S", "AUC_ADD(-S)",
         "mean_/std_translation_error" (data units), "mean_/std_rotation_error"
         (degrees), "mean_/std_ADD_error", "..._ADD-S_error",
-        "..._ADD(-S)_error" (data units), "..._projection_error" (pixels) and
-        counts; "per_class" {label: same, with "name"}; "curves";
+        "..._ADD(-S)_error" (data units), "..._projection_error" (pixels),
+        "..._size_error_percent" and "..._volume_ratio" (NaN without a
+        predicted scale) and counts; "per_class" {label: same, with "name"}; "curves";
         "thresholds"; "settings".
     """
     model = filtered_model(prediction_model, score_threshold, max_detections)

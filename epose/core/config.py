@@ -39,6 +39,8 @@ PHI_TABLE: dict[int, dict[str, Any]] = {
 
 NORMS = ("group", "batch")
 SCALE_ACTIVATIONS = ("linear", "exp_offset")
+# Rotation head widths by form name: the original's axis-angle / pi, the continuous 6D form.
+ROTATION_PARAMETERS = {"axis_angle": 3, "6d": 6}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,8 +58,10 @@ class ModelConfig:
         scale_offset: float. Lower bound of the scale with ``exp_offset``.
         scale_head_activation: str. Activation inside the scaling head; the
             ePose code uses ``"relu"`` there (``"swish"`` elsewhere).
-        num_rotation_parameters: int. 3 (axis-angle / pi), the only one the
-            original supports.
+        num_rotation_parameters: int. The rotation head's form: 3 (axis-angle
+            / pi, the original's) or 6 (the continuous 6D form, two matrix
+            columns; ``efficientpose.rotations``). Prediction outputs are
+            axis-angle / pi in both cases.
         score_threshold: float. Minimum class score kept by the prediction model.
         max_detections: int. Detections per image after NMS (padded with -1).
         nms_threshold: float. IoU above which NMS suppresses a box.
@@ -102,9 +106,9 @@ class ModelConfig:
             raise ValueError(
                 f"scale_head_activation must be 'relu' or 'swish', got {self.scale_head_activation!r}."
             )
-        if self.num_rotation_parameters != 3:
+        if self.num_rotation_parameters not in ROTATION_PARAMETERS.values():
             raise ValueError(
-                "Only axis-angle rotations (num_rotation_parameters=3) are supported, "
+                f"num_rotation_parameters must be 3 (axis-angle) or 6 (the 6D form), "
                 f"got {self.num_rotation_parameters!r}."
             )
         if not 0.0 <= self.score_threshold <= 1.0:

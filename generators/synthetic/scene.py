@@ -13,7 +13,7 @@ from scipy.spatial.transform import Rotation
 from epose.core import geometry, meshes
 from generators.synthetic.objects import PreparedObject
 from generators.synthetic.renderer import primitive_radius
-from generators.synthetic.spec import OCCLUSION_OBJECTS, DatasetSpec, SceneParams
+from generators.synthetic.spec import OCCLUSION_OBJECTS, UP_AXES, DatasetSpec, SceneParams
 from generators.synthetic.textures import finish_image, make_background
 
 # Tries to place each occlusion-scene object clear of those placed before it.
@@ -26,6 +26,37 @@ OCCLUSION_PLACEMENT_TRIES = 20
 def sample_rotation(rng: np.random.Generator) -> np.ndarray:
     """A uniformly random rotation matrix (3, 3)."""
     return Rotation.random(random_state=rng).as_matrix()
+
+
+def sample_upright_rotation(rng: np.random.Generator, params: SceneParams) -> np.ndarray:
+    """A model-to-camera rotation (3, 3) seen from the upper hemisphere of the object's up axis.
+
+    The camera looks at the object's origin from elevation ``params.elevation_deg`` (uniform on
+    the sphere between the two angles) at any azimuth, with the object's up axis pointing up
+    in the image, then rolls by up to ``params.roll_deg`` about its optical axis.
+    """
+    up = np.eye(3)[UP_AXES.index(params.up_axis)]
+    side, front = np.eye(3)[[(UP_AXES.index(params.up_axis) + k) % 3 for k in (1, 2)]]
+    low, high = np.radians(params.elevation_deg)
+    elevation = np.arcsin(rng.uniform(np.sin(low), np.sin(high)))
+    azimuth = rng.uniform(0.0, 2.0 * np.pi)
+    # Object-frame direction from the object towards the camera.
+    towards_camera = np.cos(elevation) * (np.cos(azimuth) * side + np.sin(azimuth) * front) + np.sin(elevation) * up
+    z_axis = -towards_camera
+    image_up = up - np.dot(up, z_axis) * z_axis
+    if np.linalg.norm(image_up) < 1e-6:  # looking straight down: any in-plane direction is up
+        image_up = side - np.dot(side, z_axis) * z_axis
+    y_axis = -image_up / np.linalg.norm(image_up)  # the image's y axis points down
+    x_axis = np.cross(y_axis, z_axis)
+    camera_to_model = np.stack([x_axis, y_axis, z_axis], axis=1)
+    roll = np.radians(rng.uniform(-params.roll_deg, params.roll_deg))
+    c, s = np.cos(roll), np.sin(roll)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ camera_to_model.T
+
+
+def target_rotation(rng: np.random.Generator, params: SceneParams) -> np.ndarray:
+    """The linemod scene's target rotation (3, 3) by ``params.viewpoints``."""
+    return sample_upright_rotation(rng, params) if params.viewpoints == "upright" else sample_rotation(rng)
 
 
 def sample_translation(rng, K, width, height, radius_mm, depth_mm, inside=True) -> np.ndarray:
@@ -176,7 +207,7 @@ def render_linemod_image(renderer, objects, target_id: int, rng, spec: DatasetSp
     depth = rng.uniform(*params.depth_range_mm)
     inside = rng.random() >= params.truncation_probability
     t = sample_translation(rng, spec.camera_K, spec.width, spec.height, target_obj.radius_mm, depth, inside)
-    target = Placement(renderer.bodies[target_id], sample_rotation(rng), t, target_obj.radius_mm, target_obj)
+    target = Placement(renderer.bodies[target_id], target_rotation(rng, params), t, target_obj.radius_mm, target_obj)
     others = [obj for obj in objects if obj.spec.obj_id != target_id]
     light, background = sample_light(rng, params), make_background(rng, spec.width, spec.height)
     for attempt in range(params.placement_tries + 1):
