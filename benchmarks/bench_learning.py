@@ -1,8 +1,8 @@
 """Does training learn poses? A seeded learning benchmark on the built-in synthetic data.
 
 Each variant is a combination of ``train.py`` flags. It trains from random
-weights on a synthetic Linemod dataset of one object (the lego brick, id 8),
-rendered once with a fixed seed, for a budget of ``--minutes`` of training
+weights on a synthetic Linemod dataset of one object (the bunny, id 6, an
+asymmetric shape), rendered once with a fixed seed, for a budget of ``--minutes`` of training
 time, evaluating the held-out images after every epoch (a learning curve).
 A short probe first measures the step time, so that the warm-up + cosine
 schedule spans the budget; the run stops at the budget in any case.
@@ -12,8 +12,8 @@ curve, the exact ``train.py`` command) and ``learning.png`` (the curves).
 
     python benchmark.py learning [--minutes 30] [--variant base ...] [--out DIR] [--full]
 
-The CPU protocol trains at 256 px, batch 4, on 160 training images (40
-held out); ``--full`` is the 512 px protocol for a GPU (800 / 200 images,
+The CPU protocol trains at 256 px, batch 4, on 800 training images (200
+held out); ``--full`` is the 512 px protocol for a GPU (1600 / 400 images,
 batch 8).
 """
 
@@ -26,6 +26,7 @@ import gc
 import os
 import pathlib
 import shlex
+import shutil
 import statistics
 import sys
 import tempfile
@@ -35,37 +36,100 @@ import keras
 
 from epose.apps.training import train
 from epose.apps.training.recipe import recipe_flags, warmup_steps
+from eval.plots import plot_learning_curves
 
 PROTOCOLS = {
-    "cpu": dict(image_size=256, batch_size=4, num_images=200),
-    "full": dict(image_size=512, batch_size=8, num_images=1000),
+    "cpu": dict(image_size=256, batch_size=4, num_images=1000, occlusion_images=400),
+    "full": dict(image_size=512, batch_size=8, num_images=2000, occlusion_images=1000),
 }
-OBJECT = ("lego", 8)
+OBJECT = ("bunny", 6)
+# The swapped variant trains the bunny with this object's cube corners in the loss.
+PARTNER = ("duck", 9)
+# Occlusion objects without the symmetric ones (eggbox's and glue's slots: the torus and the ball).
+ASYMMETRIC_OCCLUSION_IDS = ["1", "5", "6", "8", "9", "12"]
 # train.py's from-scratch recipe; the protocol sets the image and batch size and the length.
 RECIPE = recipe_flags(exclude=("image_size", "batch_size", "epochs"))
+SCALE = RECIPE + ["--scale-subnet", "--norm", "batch", "--loss-points", "cube"]
+ONE_CLASS = SCALE + ["--one-class"]
+# Each variant: train.py flags, the dataset ("linemod": the bunny; "swapped": the same images with the
+# partner's model beside; "occlusion": every object in every image), flags after the dataset
+# subcommand, the paper's ADD(-S) (ePose, Table 1) and what it is.
 VARIANTS = {
     "base": dict(flags=RECIPE + ["--loss-points", "mesh"], paper=None,
-                 what="the recipe, mesh points in the loss"),
+                 what="the recipe (6D rotation), mesh points in the loss"),
+    "axis_angle": dict(flags=RECIPE + ["--loss-points", "mesh", "--rotation", "axis_angle"], paper=None,
+                       what="the recipe with the original's axis-angle rotation, mesh points in the loss"),
     "cube": dict(flags=RECIPE + ["--loss-points", "cube"], paper=0.91,
                  what="the recipe, the 8 cube corners in the loss (ePose)"),
-    "scale": dict(flags=RECIPE + ["--loss-points", "cube", "--scale-subnet", "--norm", "batch"], paper=0.83,
-                  what="the recipe with ePose's scale subnet (learned size)"),
+    "swapped": dict(flags=RECIPE + ["--loss-points", "cube", "--loss-model-from", str(PARTNER[1])], paper=0.83,
+                    data="swapped", what=f"the bunny trained with the {PARTNER[0]}'s cube corners in the loss"),
+    "scale": dict(flags=SCALE, paper=0.83, what="the recipe with ePose's scale subnet (learned size)"),
+    "scale_linear": dict(flags=ONE_CLASS + ["--scale-activation", "linear"], paper=0.06, data="occlusion",
+                         what="Occlusion scene, one class, scale = raw output (ePose), symmetric objects in"),
+    "scale_exp_offset": dict(flags=ONE_CLASS + ["--scale-activation", "exp_offset"], paper=None,
+                             data="occlusion", what="as scale_linear with scale = exp(raw) + 0.2"),
+    "scale_exp_offset_volume": dict(
+        flags=ONE_CLASS + ["--scale-activation", "exp_offset", "--symmetric-loss", "add_s_volume"], paper=None,
+        data="occlusion", what="as scale_exp_offset with the per-axis extent term on symmetric objects"),
+    "no_symmetric": dict(flags=ONE_CLASS + ["--scale-activation", "linear"], paper=0.13, data="occlusion",
+                         subcommand=["--object-ids", *ASYMMETRIC_OCCLUSION_IDS],
+                         what="as scale_linear with the symmetric objects left out"),
     "original": dict(flags=["--loss-points", "mesh"], paper=None,
                      what="the original's optimisation (Adam 1e-4, frozen BatchNorm, plateau) at this protocol"),
 }
 PROBE_STEPS = 8
 
 
-def dataset(out: pathlib.Path, protocol: dict, seed: int) -> pathlib.Path:
-    """The held-out protocol's dataset, rendered once into ``out/data``."""
+def dataset(out: pathlib.Path, protocol: dict, seed: int, kind: str = "linemod") -> pathlib.Path:
+    """The dataset of a variant (``kind`` as its ``data``), rendered once into ``out/data``."""
     from generators import synthetic
 
-    spec = synthetic.DatasetSpec(scene="linemod", objects=synthetic.select_objects([OBJECT[0]]),
-                                 num_images=protocol["num_images"], seed=seed)
-    path = out / "data" / f"linemod_{OBJECT[0]}_{protocol['num_images']}_seed{seed}"
+    if kind == "swapped":
+        return with_partner_model(dataset(out, protocol, seed), out / "data")
+    if kind == "occlusion":
+        spec = synthetic.DatasetSpec(scene="occlusion", num_images=protocol["occlusion_images"], seed=seed)
+        path = out / "data" / f"occlusion_{protocol['occlusion_images']}_seed{seed}"
+    else:
+        spec = synthetic.DatasetSpec(scene="linemod", objects=synthetic.select_objects([OBJECT[0]]),
+                                     num_images=protocol["num_images"], seed=seed)
+        path = out / "data" / f"linemod_{OBJECT[0]}_{protocol['num_images']}_seed{seed}"
     if synthetic.read_info(path) != spec.describe():
         synthetic.generate_dataset(path, spec, overwrite=path.exists())
     return path
+
+
+def with_partner_model(data: pathlib.Path, parent: pathlib.Path) -> pathlib.Path:
+    """A view of ``data`` whose models/ also hold PARTNER's mesh and models_info entry.
+
+    The images are the base variant's (``data/`` is a link to them), so that the swapped
+    variant differs from ``cube`` only in the loss points.
+    """
+    from epose.core import meshes
+    from generators import synthetic
+    from generators.synthetic.objects import prepare_object
+    from generators.synthetic.writer import write_models
+
+    view = parent / f"{data.name}_with_{PARTNER[0]}_model"
+    if (view / "models" / f"obj_{PARTNER[1]:02d}.ply").is_file():
+        return view
+    shutil.rmtree(view, ignore_errors=True)
+    (view / "models").mkdir(parents=True)
+    (view / "data").symlink_to((data / "data").resolve(), target_is_directory=True)
+    with tempfile.TemporaryDirectory(prefix="bench-learning-partner-") as work:
+        partner = prepare_object(synthetic.select_objects([PARTNER[0]])[0], pathlib.Path(work))
+        write_models(pathlib.Path(work), [partner])
+        infos = meshes.read_yaml(data / "models" / "models_info.yml", "models info file")
+        infos.update(meshes.read_yaml(pathlib.Path(work) / "models" / "models_info.yml", "models info file"))
+        for ply in (data / "models").glob("obj_*.ply"):
+            shutil.copy(ply, view / "models" / ply.name)
+        shutil.copy(pathlib.Path(work) / "models" / f"obj_{PARTNER[1]:02d}.ply", view / "models")
+        meshes.write_models_info(view / "models" / "models_info.yml", infos)
+    return view
+
+
+def _finite(value):
+    """A float, or None for a missing or undefined (NaN) figure."""
+    return None if value is None or not math.isfinite(float(value)) else round(float(value), 3)
 
 
 class Clock(keras.callbacks.Callback):
@@ -89,29 +153,38 @@ class Clock(keras.callbacks.Callback):
 
     def on_epoch_end(self, epoch, logs=None):
         if logs and "ADD(-S)" in logs:
-            self.curve.append([self.steps, float(logs["ADD(-S)"]), round(self.train_s / 60.0, 2)])
+            self.curve.append([self.steps, float(logs["ADD(-S)"]), round(self.train_s / 60.0, 2),
+                               _finite(logs.get("mean_rotation_error")), _finite(logs.get("mean_translation_error"))])
         self.last_logs = dict(logs or {})
 
 
-def _argv(flags, protocol, data, seed, epochs, steps, run_dir):
+def _dataset_argv(variant: dict, data) -> list:
+    """The dataset subcommand of a variant's ``train.py`` command."""
+    if variant.get("data") == "occlusion":
+        return ["occlusion", str(data), *variant.get("subcommand", [])]
+    return ["linemod", str(data), "--object-id", str(OBJECT[1]), *variant.get("subcommand", [])]
+
+
+def _argv(variant, protocol, data, seed, epochs, steps, run_dir, extra=()):
     return (["--phi", "0", "--image-size", str(protocol["image_size"]), "--batch-size", str(protocol["batch_size"]),
              "--seed", str(seed), "--epochs", str(epochs), "--steps", str(steps), "--snapshot-path", str(run_dir),
              "--tensorboard-dir", "", "--workers", "1"]
-            + flags + ["linemod", str(data), "--object-id", str(OBJECT[1])])
+            + variant["flags"] + list(extra) + _dataset_argv(variant, data))
 
 
-def step_seconds(flags, protocol, data, seed) -> float:
+def step_seconds(variant, protocol, data, seed) -> float:
     """Median seconds of a training step of this variant, after its first (traced) steps."""
     clock = Clock()
     with tempfile.TemporaryDirectory(prefix="bench-learning-probe-") as work:
-        argv = _argv(flags + ["--no-evaluation", "--no-snapshots"], protocol, data, seed, 1, PROBE_STEPS, work)
+        argv = _argv(variant, protocol, data, seed, 1, PROBE_STEPS, work, ["--no-evaluation", "--no-snapshots"])
         train(argv, extra_callbacks=[clock])
     return statistics.median(clock.step_s[2:])
 
 
-def training_images(data: pathlib.Path) -> int:
-    """Images in the training split of the object's folder."""
-    return len((data / "data" / f"{OBJECT[1]:02d}" / "train.txt").read_text().split())
+def training_images(data: pathlib.Path, variant: dict) -> int:
+    """Images in the training split of the variant's folder (the object's, or Occlusion's 02)."""
+    folder = 2 if variant.get("data") == "occlusion" else OBJECT[1]
+    return len((data / "data" / f"{folder:02d}" / "train.txt").read_text().split())
 
 
 def _figures(logs, clock, minutes) -> dict:
@@ -122,54 +195,48 @@ def _figures(logs, clock, minutes) -> dict:
     return {"ADD(-S)": value("ADD(-S)"), "ADD": value("ADD"), "ADD-S": value("ADD-S"), "mAP": value("mAP"),
             "translation_error_mm": value("mean_translation_error"),
             "rotation_error_deg": value("mean_rotation_error"),
-            # The evaluation does not yet report size errors or volume ratios.
-            "size_error_percent": None, "volume_ratio_symmetric": None,
+            # Size figures exist only with a predicted scale, the volume ratio only with symmetric objects.
+            "size_error_percent": value("mean_size_error_percent"),
+            "volume_ratio_symmetric": value("mean_volume_ratio_symmetric"),
             "steps": clock.steps, "minutes": round(clock.train_s / 60.0, 2), "budget_minutes": minutes,
-            "curve": [point[:2] for point in clock.curve], "curve_minutes": [point[2] for point in clock.curve]}
+            "curve": [point[:2] for point in clock.curve], "curve_minutes": [point[2] for point in clock.curve],
+            # The pose errors of the matched detections at each evaluation (None: no match).
+            "curve_rotation_error_deg": [point[3] for point in clock.curve],
+            "curve_translation_error_mm": [point[4] for point in clock.curve]}
 
 
-def run_variant(name, protocol, data, seed, minutes, out) -> dict:
-    """Probes the step time, trains for the budget, returns the held-out figures."""
-    flags = VARIANTS[name]["flags"]
-    probe = step_seconds(flags, protocol, data, seed)
+def run_variant(name, protocol, seed, minutes, out) -> dict:
+    """Renders the variant's data if needed, probes the step time, trains for the budget,
+    returns the held-out figures."""
+    variant = VARIANTS[name]
+    data = dataset(out, protocol, seed, variant.get("data", "linemod"))
+    probe = step_seconds(variant, protocol, data, seed)
     gc.collect()
     keras.backend.clear_session()
-    steps_per_epoch = training_images(data) // protocol["batch_size"]
+    steps_per_epoch = training_images(data, variant) // protocol["batch_size"]
     total = max(int(minutes * 60.0 / probe), steps_per_epoch)
     epochs = max(1, math.ceil(total / steps_per_epoch))
-    if "cosine" in flags:
-        flags = flags + ["--warmup-steps", str(warmup_steps(epochs, steps_per_epoch))]
-    argv = _argv(flags, protocol, data, seed, epochs, steps_per_epoch, out / "runs" / name)
+    extra = []
+    if "cosine" in variant["flags"]:
+        extra = ["--warmup-steps", str(warmup_steps(epochs, steps_per_epoch))]
+    run_dir = out / "runs" / name
+    # A rerun of a variant replaces its earlier run (the benchmark owns its output folder).
+    shutil.rmtree(run_dir, ignore_errors=True)
+    argv = _argv(variant, protocol, data, seed, epochs, steps_per_epoch, run_dir, extra)
     print(f"[{name}] step {probe:.2f} s -> {epochs} epochs x {steps_per_epoch} steps: "
           f"{shlex.join(['python', 'train.py', *argv])}", flush=True)
     clock = Clock(budget_s=minutes * 60.0)
     result = train(argv, extra_callbacks=[clock])
     figures = _figures(clock.last_logs, clock, minutes)
     figures.update(command=shlex.join(["python", "train.py", *argv]), probe_step_seconds=round(probe, 3),
-                   paper_ADD_S=VARIANTS[name]["paper"], what=VARIANTS[name]["what"], exit_code=result.exit_code)
+                   paper_ADD_S=variant["paper"], what=variant["what"], exit_code=result.exit_code)
     return figures
 
 
 def plot(results: dict, path: pathlib.Path) -> None:
     """The learning curves (held-out ADD(-S) against training steps) as a PNG."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from matplotlib import pyplot
-
-    figure, axis = pyplot.subplots(figsize=(7, 4), dpi=100)
-    for name, figures in results.items():
-        steps = [point[0] for point in figures["curve"]]
-        axis.plot(steps, [point[1] for point in figures["curve"]], marker=".", label=name)
-    axis.set_xlabel("training steps")
-    axis.set_ylabel("held-out ADD(-S)")
-    axis.set_ylim(0.0, 1.0)
-    axis.grid(alpha=0.3)
-    axis.legend()
-    axis.set_title("Learning from scratch on the synthetic lego brick")
-    figure.tight_layout()
-    figure.savefig(path)
-    pyplot.close(figure)
+    plot_learning_curves({name: figures["curve"] for name, figures in results.items()}, path,
+                         title=f"Learning from scratch on the synthetic {OBJECT[0]}")
 
 
 def parse_args(argv=None):
@@ -191,11 +258,10 @@ def main(argv=None) -> int:
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     protocol = dict(PROTOCOLS["full" if args.full else "cpu"], name="full" if args.full else "cpu")
-    data = dataset(out, protocol, args.seed)
     report_path = out / "learning.json"
     report = json.loads(report_path.read_text()) if report_path.is_file() else {"variants": {}}
     for name in args.variant or ["base"]:
-        report["variants"][name] = dict(run_variant(name, protocol, data, args.seed, args.minutes, out),
+        report["variants"][name] = dict(run_variant(name, protocol, args.seed, args.minutes, out),
                                         protocol=protocol, seed=args.seed, cpus=os.cpu_count())
         report_path.write_text(json.dumps(report, indent=2))
         plot(report["variants"], out / "learning.png")

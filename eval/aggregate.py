@@ -77,6 +77,9 @@ class ClassMatches:
         size_error: (M,) or (0,) without a predicted scale: mean over the three
             axes of |predicted - true size| / true size, percent.
         volume_ratio: (M,) or (0,): predicted / true volume (unitless).
+        volume_ratio_symmetric: (K,): ``volume_ratio`` of the K matched
+            instances of symmetric objects (instance flags, so that a class
+            joining several objects is covered), or (0,).
     """
 
     num_annotations: int
@@ -89,6 +92,7 @@ class ClassMatches:
     projection_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
     size_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
     volume_ratio: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    volume_ratio_symmetric: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def __post_init__(self):
         self.scores = _vector(self.scores)
@@ -113,6 +117,11 @@ class ClassMatches:
                     f"{name} must have one value per matched detection ({matched}) or none, got {values.shape[0]}."
                 )
             setattr(self, name, values)
+        self.volume_ratio_symmetric = _vector(self.volume_ratio_symmetric)
+        if self.volume_ratio_symmetric.shape[0] > self.volume_ratio.shape[0]:
+            raise ValueError(
+                f"volume_ratio_symmetric ({self.volume_ratio_symmetric.shape[0]}) cannot exceed volume_ratio "
+                f"({self.volume_ratio.shape[0]}).")
         if not 0 <= matched <= self.num_annotations:
             raise ValueError(
                 f"{matched} matched detections cannot exceed the {self.num_annotations} annotations."
@@ -189,6 +198,7 @@ def _class_metrics(m: ClassMatches, diameter, symmetric, thr: Thresholds, grid):
         ("projection_error", m.projection_error),
         ("size_error_percent", m.size_error),
         ("volume_ratio", m.volume_ratio),
+        ("volume_ratio_symmetric", m.volume_ratio_symmetric),
     ):
         metrics[f"mean_{key}"], metrics[f"std_{key}"] = _stats(values)
     curves = {

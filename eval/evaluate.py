@@ -47,6 +47,7 @@ class _ClassAccumulator:
     gt_axis_angle: list = field(default_factory=list)
     gt_t: list = field(default_factory=list)
     gt_scale: list = field(default_factory=list)
+    gt_symmetric: list = field(default_factory=list)
     camera: list = field(default_factory=list)
 
     def matches(self, points, has_pred_scale, has_gt_scale) -> ClassMatches:
@@ -72,6 +73,8 @@ class _ClassAccumulator:
             projection_error=metrics.projection_error_2d(
                 R_pred, t_pred, R_gt, t_gt, points, np.array(self.camera), scale, scale_gt),
             size_error=size_error, volume_ratio=volume_ratio,
+            volume_ratio_symmetric=volume_ratio[np.array(self.gt_symmetric, dtype=bool)] if has_pred_scale
+            else np.zeros(0),
         )
 
 
@@ -94,6 +97,7 @@ def _accumulate(accumulators, detections: Detections, gt: Annotations, camera_ma
             acc.gt_axis_angle.append(gt.axis_angle[g])
             acc.gt_t.append(gt.translations[g])
             acc.gt_scale.append(gt.scales[g] if gt.scales is not None else np.ones(3))
+            acc.gt_symmetric.append(bool(gt.symmetric_flags[g]) if gt.symmetric_flags is not None else False)
             acc.camera.append(camera_matrix)
 
 
@@ -144,8 +148,9 @@ def evaluate(prediction_model, generator, score_threshold=EVALUATION_SCORE_THRES
         "mean_/std_translation_error" (data units), "mean_/std_rotation_error"
         (degrees), "mean_/std_ADD_error", "..._ADD-S_error",
         "..._ADD(-S)_error" (data units), "..._projection_error" (pixels),
-        "..._size_error_percent" and "..._volume_ratio" (NaN without a
-        predicted scale) and counts; "per_class" {label: same, with "name"}; "curves";
+        "..._size_error_percent", "..._volume_ratio" and
+        "..._volume_ratio_symmetric" (instances of symmetric objects; NaN
+        without a predicted scale) and counts; "per_class" {label: same, with "name"}; "curves";
         "thresholds"; "settings".
     """
     model = filtered_model(prediction_model, score_threshold, max_detections)

@@ -10,7 +10,7 @@ from benchmarks import bench_learning
 
 class _Clock:
     steps, train_s = 120, 90.0
-    curve = [[40, 0.0, 0.5], [80, 0.05, 1.0], [120, 0.125, 1.5]]
+    curve = [[40, 0.0, 0.5, None, None], [80, 0.05, 1.0, 90.0, 100.0], [120, 0.125, 1.5, 30.5, 20.25]]
 
 
 def test_figures_take_the_last_evaluation_and_drop_undefined_values():
@@ -21,6 +21,8 @@ def test_figures_take_the_last_evaluation_and_drop_undefined_values():
     assert figures["rotation_error_deg"] is None  # NaN (no detection) is not a figure
     assert figures["curve"] == [[40, 0.0], [80, 0.05], [120, 0.125]] and figures["minutes"] == 1.5
     assert figures["steps"] == 120 and figures["budget_minutes"] == 2.0
+    assert figures["curve_rotation_error_deg"] == [None, 90.0, 30.5]
+    assert figures["curve_translation_error_mm"] == [None, 100.0, 20.25]
 
 
 def test_plot_writes_a_real_png_of_the_curves(tmp_path):
@@ -39,3 +41,41 @@ def test_options_default_to_the_base_variant_and_refuse_a_zero_budget(capsys):
     with pytest.raises(SystemExit):
         bench_learning.parse_args(["--minutes", "0"])
     assert "--minutes must be > 0" in capsys.readouterr().err
+
+
+def test_each_variant_is_a_train_py_command_on_its_dataset():
+    from epose.apps.training import cli
+
+    for name, variant in bench_learning.VARIANTS.items():
+        argv = bench_learning._argv(variant, bench_learning.PROTOCOLS["cpu"], "/data/x", 0, 3, 10, "/runs/x")
+        args = cli.build_parser().parse_args(argv)  # every flag is one train.py knows
+        assert args.epochs == 3 and args.steps == 10 and args.image_size == 256, name
+        if variant.get("data") == "occlusion":
+            assert args.dataset_type == "occlusion" and args.one_class and args.scale_subnet, name
+        else:
+            assert (args.dataset_type, args.object_id) == ("linemod", bench_learning.OBJECT[1]), name
+    swapped = cli.build_parser().parse_args(bench_learning._argv(
+        bench_learning.VARIANTS["swapped"], bench_learning.PROTOCOLS["cpu"], "/d", 0, 1, 1, "/r"))
+    assert (swapped.loss_points, swapped.loss_model_from) == ("cube", bench_learning.PARTNER[1])
+    no_symmetric = cli.build_parser().parse_args(bench_learning._argv(
+        bench_learning.VARIANTS["no_symmetric"], bench_learning.PROTOCOLS["cpu"], "/d", 0, 1, 1, "/r"))
+    assert 10 not in no_symmetric.object_ids and 11 not in no_symmetric.object_ids
+
+
+def test_the_swapped_view_shares_the_images_and_adds_the_partners_model(tmp_path):
+    from epose.core import meshes
+    from generators import synthetic
+    from generators.linemod import LinemodGenerator
+
+    data = tmp_path / "bunny"
+    spec = synthetic.DatasetSpec(scene="linemod", objects=synthetic.select_objects(["bunny"]), num_images=3,
+                                 width=96, height=72, camera_K=synthetic.camera_for(96, 72))
+    synthetic.generate_dataset(data, spec)
+    view = bench_learning.with_partner_model(data, tmp_path)
+    assert (view / "data" / "06" / "rgb").resolve() == (data / "data" / "06" / "rgb").resolve()
+    infos = meshes.read_models_info(view / "models" / "models_info.yml")
+    assert sorted(infos) == [6, 9]
+    generator = LinemodGenerator(view, 6, train=True, points="cube", loss_model_from=9)
+    duck_cube = generator.object_models[9].cube
+    assert (generator.get_all_3d_model_points_array_for_loss()[0] == duck_cube.astype("float32")).all()
+    assert bench_learning.with_partner_model(data, tmp_path) == view  # made once

@@ -460,3 +460,28 @@ def test_readers_load_synthetic_datasets(linemod_dataset, occlusion_dataset):
     reader = occlusion.OcclusionGenerator(occlusion_dataset, train=False, phi=0, batch_size=1)
     assert reader.size() == 1
     assert len(reader.load_annotations(0)["labels"]) >= 1
+
+
+def test_upright_viewpoints_see_the_object_from_above_its_ground_plane_with_its_up_axis_up():
+    from generators.synthetic.scene import sample_upright_rotation
+    from generators.synthetic.spec import SceneParams
+
+    params = SceneParams(elevation_deg=(20.0, 60.0), roll_deg=0.0)
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        R = sample_upright_rotation(rng, params)
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+        assert np.linalg.det(R) == pytest.approx(1.0)
+        up = R @ np.array([0.0, 1.0, 0.0])  # the mesh's +y in the camera frame
+        # Elevation: the up axis leans towards the camera (-z) by the elevation angle.
+        elevation = np.degrees(np.arcsin(-up[2]))
+        assert 20.0 - 1e-9 <= elevation <= 60.0 + 1e-9
+        assert up[1] < 0 and abs(up[0]) < 1e-12  # no roll: straight up in the image (-y)
+    rolled = SceneParams(roll_deg=30.0, up_axis="z")
+    for _ in range(50):
+        up = sample_upright_rotation(rng, rolled) @ np.array([0.0, 0.0, 1.0])
+        image_angle = np.degrees(np.arctan2(up[0], -up[1]))
+        assert abs(image_angle) <= 30.0 + 1e-9
+    with pytest.raises(synthetic.SyntheticDataError, match="viewpoints"):
+        synthetic.generate_dataset("/nonexistent", synthetic.DatasetSpec(
+            params=dataclasses.replace(SceneParams(), viewpoints="sideways")))

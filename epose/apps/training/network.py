@@ -9,6 +9,7 @@ from efficientpose.model import ORIGINAL_CLIPNORM, build_efficientpose, original
 from efficientpose.schedules import WarmupCosine
 from efficientpose.weights import WeightsMismatchError, load_weights
 from epose.apps.runs import BadInput
+from epose.core.config import ROTATION_PARAMETERS
 
 # ImageNet EfficientNet weights of the original (qubvel/efficientnet, autoaugment, no top).
 IMAGENET_URL = "https://github.com/Callidior/keras-applications/releases/download/efficientnet/"
@@ -28,6 +29,7 @@ def create_model(args, generator):
         scale_activation=args.scale_activation, score_threshold=args.score_threshold,
         freeze_bn=not args.no_freeze_bn, input_size=args.image_size, scale_offset=args.scale_offset,
         translation_scale_norm=float(generator.translation_scale_norm),
+        num_rotation_parameters=ROTATION_PARAMETERS[args.rotation],
     )
 
 

@@ -21,7 +21,16 @@ BUILT_IN_RECIPE = {
     "no_freeze_bn": True,
     "no_color_augmentation": True,
     "epochs": 60,  # about the learning benchmark's default budget on a CPU (docs/RESULTS.md)
+    # The continuous 6D rotation form: axis-angle jumps at pi, which a network
+    # trained from random weights has to straddle for half of the rotations.
+    "rotation": "6d",
+    # The bunny: the built-in object in the driller's slot (8), a 2x2 lego brick,
+    # looks the same after a quarter turn about its studs, so no rotation can meet
+    # ADD on it; `--object-id 8` still trains it.
+    "object_id": 6,
 }
+# Options of the dataset subcommand (not of the top-level parser): left out of recipe_flags.
+SUBCOMMAND_OPTIONS = ("object_id",)
 # Share of all steps spent in the linear warm-up of the cosine schedule.
 WARMUP_FRACTION = 0.05
 
@@ -50,12 +59,12 @@ def warmup_steps(epochs, steps) -> int:
 
 
 def recipe_flags(exclude=("epochs",)) -> list:
-    """The recipe as ``train.py`` flags, without the options in ``exclude`` (and the warm-up,
-    which depends on the run's length)."""
+    """The recipe as ``train.py`` flags before the dataset subcommand, without the options in
+    ``exclude`` (and the warm-up, which depends on the run's length)."""
     flags = []
     for name, value in BUILT_IN_RECIPE.items():
         option = "--" + name.replace("_", "-")
-        if name in exclude:
+        if name in exclude or name in SUBCOMMAND_OPTIONS:
             continue
         flags += [option] if value is True else [option, str(value)]
     return flags
