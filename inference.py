@@ -6,8 +6,11 @@
 
 import sys
 
+from epose.apps.startup import quiet_tensorflow_startup
+
 
 def main(argv=None):
+    quiet_tensorflow_startup()
     from epose.apps.inference import main as run_main
 
     return run_main(argv)

@@ -29,6 +29,11 @@ setup(
         "plyfile>=0.9",
         "pyyaml>=6.0",
         "tqdm>=4.60",
+        # Every training run writes its curves and drawn poses for TensorBoard (RUN/logs).
+        "tensorboard>=2.16",
+        # The charts of evaluate.py --plot and the benchmarks (Agg canvas, no display;
+        # 3.7 for legends placed outside the axes).
+        "matplotlib>=3.7",
         # Renders the built-in synthetic Linemod dataset (TinyRenderer, headless, CPU);
         # its pybullet_data package ships the textured meshes.
         "pybullet>=3.2",
@@ -37,6 +42,8 @@ setup(
         "test": ["pytest>=7", "import-linter>=2.1"],
         # python -m efficientpose.export --format onnx, and ONNX Runtime in ExportedModel.
         "export": ["onnx>=1.16", "onnxruntime>=1.17", "tf2onnx>=1.16"],
+        # --format openvino (its IR in ExportedModel) and its int8 quantization (NNCF).
+        "openvino": ["openvino>=2024.0", "nncf>=2.12"],
     },
     classifiers=[
         "Programming Language :: Python :: 3",

@@ -10,9 +10,12 @@ Options: ``python train.py -h``; the logic is ``epose.apps.training``.
 
 import sys
 
+from epose.apps.startup import quiet_tensorflow_startup
+
 
 def main(argv=None) -> int:
     """Parses ``argv`` (default sys.argv[1:]) and trains; returns the exit code (0, 2 bad input, 3 NaN)."""
+    quiet_tensorflow_startup()
     from epose.apps.training import main as train_main
 
     return train_main(argv)

@@ -3,19 +3,30 @@
 Thin by design: it calls ``eval.evaluate.evaluate`` and copies the overall
 metrics into the epoch logs (so ``ModelCheckpoint(monitor="ADD(-S)",
 mode="max")`` and ``ReduceLROnPlateau`` can use them) and, optionally, into
-TensorBoard.
+TensorBoard, with a few images drawn with their true and predicted cubes.
 """
 
 from __future__ import annotations
 
 import math
+import time
 
+import cv2
 import keras
+import numpy as np
 import tensorflow as tf
 from tensorflow.core.framework import summary_pb2
 
+from epose.core.outputs import EVALUATION_SCORE_THRESHOLD
 from eval.evaluate import evaluate
+from eval.plots import draw_examples
 from eval.report import format_summary
+
+# Longer side (pixels) of the images written to TensorBoard: enough to see a
+# cube of a Linemod object. They are JPEG files (quality 90), far smaller than
+# PNG files of photographs, so the event file of a long run stays small.
+TENSORBOARD_IMAGE_SIDE = 480
+TENSORBOARD_JPEG_QUALITY = 90
 
 
 def _write_scalar(name, value, step):
@@ -29,6 +40,26 @@ def _write_scalar(name, value, step):
         data_class=summary_pb2.DATA_CLASS_SCALAR,
     )
     tf.summary.write(name, tf.constant(value, dtype=tf.float32), step=step, metadata=metadata)
+
+
+def _write_image(name, image_bgr, step, description=""):
+    """A TensorBoard image, without the tensorboard package (tf.summary.image needs it).
+
+    Writes the event tf.summary.image writes for one image, the strings
+    [width, height, encoded image] with the "images" plugin metadata, but
+    JPEG-encoded (TensorBoard shows PNG and JPEG alike).
+    """
+    metadata = summary_pb2.SummaryMetadata(
+        plugin_data=summary_pb2.SummaryMetadata.PluginData(plugin_name="images"),
+        summary_description=description,
+        data_class=summary_pb2.DATA_CLASS_BLOB_SEQUENCE,
+    )
+    ok, encoded = cv2.imencode(".jpg", image_bgr, [cv2.IMWRITE_JPEG_QUALITY, TENSORBOARD_JPEG_QUALITY])
+    if not ok:
+        raise ValueError(f"cannot encode the TensorBoard image {name!r} of shape {image_bgr.shape} as JPEG.")
+    height, width = image_bgr.shape[:2]
+    tensor = tf.constant([str(width).encode(), str(height).encode(), encoded.tobytes()], dtype=tf.string)
+    tf.summary.write(name, tensor, step=step, metadata=metadata)
 
 
 class EvaluateCallback(keras.callbacks.Callback):
@@ -52,19 +83,26 @@ class EvaluateCallback(keras.callbacks.Callback):
         generator: evaluation dataset with the original generator methods.
         every: int >= 1. Evaluate after epochs every, 2 * every, ... (1-based).
         tensorboard_dir: folder for tf.summary scalars, one per metric, at
-            step = epoch; None: no TensorBoard.
+            step = epoch, and the drawn images; None: no TensorBoard.
+        tensorboard_images: int >= 0. Evaluation images written to
+            TensorBoard after each evaluation (tags ``poses/<index>``, spread
+            over the evaluated images) with their true (green) and predicted
+            (blue) cubes (``eval.plots.draw_examples``); 0: none.
         prefix: str prepended to every log key (e.g. "val_"); "" by default.
-        verbose: 0 silent, 1 prints the summary table after each evaluation.
+        verbose: 0 silent, 1 prints a line before and the summary table after each evaluation.
         **evaluate_kwargs: passed to ``evaluate`` (score_threshold, by
             default ``EVALUATION_SCORE_THRESHOLD``; iou_threshold, save_path,
             report_path, plot_path, max_images, ...).
     """
 
     def __init__(self, prediction_model, generator, every=1, tensorboard_dir=None, prefix="",
-                 verbose=1, **evaluate_kwargs):
+                 verbose=1, tensorboard_images=0, **evaluate_kwargs):
         super().__init__()
         if not isinstance(every, int) or every < 1:
             raise ValueError(f"every must be an int >= 1 (evaluate every k epochs), got {every!r}.")
+        if not isinstance(tensorboard_images, int) or tensorboard_images < 0:
+            raise ValueError(f"tensorboard_images must be an int >= 0 (images drawn per evaluation), "
+                             f"got {tensorboard_images!r}.")
         if prediction_model is None or not callable(prediction_model):
             raise ValueError(
                 "prediction_model must be the model of efficientpose.build_efficientpose or a Keras "
@@ -77,6 +115,7 @@ class EvaluateCallback(keras.callbacks.Callback):
         self.tensorboard_dir = tensorboard_dir
         self.prefix = prefix
         self.verbose = verbose
+        self.tensorboard_images = tensorboard_images
         self.evaluate_kwargs = evaluate_kwargs
         self.last_result = None
         self._writer = None
@@ -97,6 +136,9 @@ class EvaluateCallback(keras.callbacks.Callback):
     def on_epoch_end(self, epoch, logs=None):
         if (epoch + 1) % self.every != 0:
             return
+        if self.verbose:
+            print(f"\nEpoch {epoch + 1}: evaluating ...", flush=True)
+        start = time.monotonic()
         result = evaluate(self.prediction_model, self.generator, **self.evaluate_kwargs)
         self.last_result = result
         values = self.logged_values(result)
@@ -108,9 +150,26 @@ class EvaluateCallback(keras.callbacks.Callback):
                 for key, value in values.items():
                     if math.isfinite(value):
                         _write_scalar(key, value, epoch)
+                self._write_images(result["settings"]["num_images"], epoch)
             writer.flush()
         if self.verbose:
-            print(f"\nEpoch {epoch + 1}: evaluation\n{format_summary(result)}")
+            count = result["settings"]["num_images"]
+            print(f"Epoch {epoch + 1}: evaluation of {count} image{'' if count == 1 else 's'} in "
+                  f"{time.monotonic() - start:.1f} s\n{format_summary(result)}")
+
+    def _write_images(self, num_images, epoch):
+        """The first, last and evenly spaced evaluated images, drawn, as TensorBoard images."""
+        count = min(self.tensorboard_images, num_images)
+        if count == 0:
+            return
+        indices = sorted({int(round(i)) for i in np.linspace(0, num_images - 1, count)})
+        threshold = self.evaluate_kwargs.get("score_threshold", EVALUATION_SCORE_THRESHOLD)
+        pictures = draw_examples(self.prediction_model, self.generator, indices, score_threshold=threshold,
+                                 max_side=TENSORBOARD_IMAGE_SIDE)
+        for index, picture in zip(indices, pictures):
+            _write_image(f"poses/{index}", picture, epoch,
+                         description=f"evaluation image {index}: true cubes green, predicted cubes blue "
+                                     f"(the best detections above score {threshold:g})")
 
     def on_train_end(self, logs=None):
         if self._writer is not None:

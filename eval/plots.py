@@ -1,20 +1,31 @@
-"""Pictures of an evaluation: poses drawn on the images, accuracy curves."""
+"""Pictures of an evaluation: poses drawn on the images, and charts drawn with matplotlib.
+
+Poses are drawn with OpenCV (``epose.core.drawing``) on the images
+themselves. The charts (accuracy against threshold, learning curves, bar
+charts of benchmark figures) are matplotlib figures rendered by its Agg
+canvas: no pyplot, so no global backend is chosen or changed for a program
+that imports this module, and no display is needed.
+"""
 
 from __future__ import annotations
+
+import io
+import pathlib
 
 import cv2
 import numpy as np
 
 from epose.core import drawing, geometry
-from eval.detections import Detections
-from eval.generator_view import Annotations
+from epose.core.files import write_atomically
+from epose.core.outputs import EVALUATION_SCORE_THRESHOLD
+from eval.detections import Detections, filtered_model, interpret_outputs, predict, select_detections
+from eval.generator_view import Annotations, GeneratorView, read_annotations
 
-# BGR colours of the drawings.
+# BGR colours of the drawn poses (the charts use matplotlib's colour cycle).
 GT_COLOR = (0, 200, 0)
 PRED_COLOR = (255, 80, 0)
-CLASS_COLORS = [(230, 25, 75), (60, 180, 75), (0, 130, 200), (245, 130, 48), (145, 30, 180),
-                (70, 240, 240), (240, 50, 230), (210, 245, 60), (0, 128, 128), (170, 110, 40),
-                (128, 0, 0), (128, 128, 0), (0, 0, 128), (128, 128, 128)]
+# Pixels per inch of the charts: a figure of W x H inches is 100 W x 100 H pixels.
+DPI = 100
 
 
 def _scaled(cube, scales, k):
@@ -52,55 +63,182 @@ def draw_poses(image_rgb, camera_matrix, gt: Annotations, detections: Detections
     return canvas
 
 
-def _plot_panel(canvas, origin, size, xs, curves, title, x_label):
-    """Draws one axes panel at ``origin`` (pixels) of ``size`` (width, height) with
-    accuracy curves {name: ((T,) values in [0, 1], colour, thickness)} over ``xs`` (T,)."""
-    x0, y0 = origin
-    width, height = size
-    left, bottom, top, right = 60, 45, 30, 15
-    px0, py0, px1, py1 = x0 + left, y0 + top, x0 + width - right, y0 + height - bottom
-    cv2.rectangle(canvas, (px0, py0), (px1, py1), (0, 0, 0), 1)
-    font = cv2.FONT_HERSHEY_SIMPLEX
-    cv2.putText(canvas, title, (px0, y0 + 20), font, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
-    x_max = float(xs[-1]) if xs[-1] > 0 else 1.0
-    for k in range(6):
-        fraction = k / 5
-        x = int(px0 + fraction * (px1 - px0))
-        y = int(py1 - fraction * (py1 - py0))
-        cv2.line(canvas, (x, py1), (x, py1 + 4), (0, 0, 0), 1)
-        cv2.putText(canvas, f"{fraction * x_max:.3g}", (x - 12, py1 + 18), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
-        cv2.line(canvas, (px0 - 4, y), (px0, y), (0, 0, 0), 1)
-        cv2.line(canvas, (px0, y), (px1, y), (225, 225, 225), 1)
-        cv2.putText(canvas, f"{fraction:.1f}", (px0 - 32, y + 4), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(canvas, x_label, (px0 + 60, py1 + 38), font, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
-    for name, (values, color, thickness) in curves.items():
-        points = np.stack([px0 + np.asarray(xs) / x_max * (px1 - px0),
-                           py1 - np.clip(values, 0, 1) * (py1 - py0)], axis=1)
-        cv2.polylines(canvas, [np.round(points).astype(np.int32)], False, color, thickness, cv2.LINE_AA)
+def draw_examples(prediction_model, generator, indices, score_threshold=EVALUATION_SCORE_THRESHOLD,
+                  max_side=None) -> list:
+    """Images of a generator with their true and predicted cubes (``draw_poses``), e.g. for TensorBoard.
+
+    Each image shows its ground truth and the model's best detections above
+    ``score_threshold``, as many as the image has objects (at least one), so
+    that an untrained model's many low scores do not hide the picture.
+
+    Args:
+        prediction_model: as ``eval.evaluate.evaluate`` takes it.
+        generator: evaluation dataset with the original generator methods.
+        indices: image indices of the generator.
+        score_threshold: float. Detections with a score above it may be drawn.
+        max_side: int or None. Larger images are shrunk to this many pixels
+            on their longer side (after drawing); None: original size.
+    Returns:
+        list of (H, W, 3) uint8 BGR images, one per index.
+    """
+    model = filtered_model(prediction_model, score_threshold)
+    view = GeneratorView(generator, model)
+    pictures = []
+    for index in indices:
+        raw_image = np.asarray(generator.load_image(index))
+        camera_matrix = np.asarray(generator.load_camera_matrix(index), dtype=np.float64)
+        gt = read_annotations(generator.load_annotations(index), view.points, index)
+        image, scale = view.preprocess(raw_image)
+        outputs = interpret_outputs(predict(model, image, view.camera_input(camera_matrix, scale)))
+        detections = select_detections(outputs, scale, score_threshold, max_detections=max(1, len(gt.labels)))
+        picture = draw_poses(raw_image, camera_matrix, gt, detections, view.cubes, view.names)
+        side = max(picture.shape[:2])
+        if max_side is not None and side > max_side:
+            factor = max_side / side
+            size = (max(1, round(picture.shape[1] * factor)), max(1, round(picture.shape[0] * factor)))
+            picture = cv2.resize(picture, size, interpolation=cv2.INTER_AREA)
+        pictures.append(picture)
+    return pictures
 
 
-def plot_accuracy_curves(result: dict, width=1100, height=480):
-    """BGR uint8 image: ADD(-S) accuracy vs threshold (fraction of the diameter)
-    and ADD-S accuracy vs distance (data units), overall (black) and per class."""
-    canvas = np.full((height, width, 3), 255, dtype=np.uint8)
-    legend_width = 180
-    panel = ((width - legend_width) // 2, height)
+# === Charts ===
+
+
+def _figure(width, height):
+    """A matplotlib Figure of ``width`` x ``height`` pixels on its own Agg canvas."""
+    # Imported here: matplotlib takes about half a second to import, and most
+    # users of eval (metrics, evaluate() without a plot) never draw a chart.
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(width / DPI, height / DPI), dpi=DPI, layout="constrained")
+    FigureCanvasAgg(figure)
+    return figure
+
+
+def _bgr(figure) -> np.ndarray:
+    """The rendered figure as an (H, W, 3) uint8 BGR image."""
+    figure.canvas.draw()
+    return cv2.cvtColor(np.asarray(figure.canvas.buffer_rgba()), cv2.COLOR_RGBA2BGR)
+
+
+def _save_png(figure, path) -> pathlib.Path:
+    """Writes the figure as a PNG file (atomically); returns the path."""
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=DPI)
+    return write_atomically(path, buffer.getvalue())
+
+
+def _points(name, points) -> np.ndarray:
+    """(N, 2) float array of a curve's [[x, y], ...]; raises ValueError naming the curve."""
+    array = np.asarray(points, dtype=np.float64)
+    if array.size == 0:
+        return np.zeros((0, 2))
+    if array.ndim != 2 or array.shape[1] != 2:
+        raise ValueError(f"curve {name!r} must be a list of [step, value] pairs, got an array of shape {array.shape}.")
+    return array
+
+
+def plot_accuracy_curves(result: dict, width=1100, height=480) -> np.ndarray:
+    """ADD(-S) accuracy against threshold (fraction of the diameter) and ADD-S accuracy
+    against distance (data units), overall (black) and per class.
+
+    Args:
+        result: an ``eval.evaluate.evaluate`` result (its "curves" and "per_class").
+        width, height: int. Pixels of the image.
+    Returns:
+        (height, width, 3) uint8 BGR image, ready for cv2.imwrite.
+    """
+    figure = _figure(width, height)
     labels = [label for label in result["per_class"] if label in result["curves"]["ADD(-S)"]]
-    for k, (kind, x_label) in enumerate((("ADD(-S)", "threshold / diameter"),
-                                         ("ADD-S", "threshold (data units)"))):
+    axes = figure.subplots(1, 2, sharey=True)
+    for axis, (kind, x_label) in zip(axes, (("ADD(-S)", "threshold / diameter"),
+                                            ("ADD-S", "threshold (data units)"))):
         entry = result["curves"][kind]
-        curves = {str(label): (entry[label], CLASS_COLORS[j % len(CLASS_COLORS)], 1)
-                  for j, label in enumerate(labels)}
+        xs = np.asarray(entry["thresholds"], dtype=np.float64)
+        for j, label in enumerate(labels):
+            axis.plot(xs, entry[label], color=f"C{j % 10}", linewidth=1.2,
+                      label=str(result["per_class"][label]["name"]))
         if "overall" in entry:
-            curves["overall"] = (entry["overall"], (0, 0, 0), 2)
-        _plot_panel(canvas, (k * panel[0], 0), panel, entry["thresholds"], curves,
-                    f"{kind} accuracy", x_label)
-    font = cv2.FONT_HERSHEY_SIMPLEX
-    x = 2 * panel[0] + 10
-    rows = [("overall", (0, 0, 0))] + [(result["per_class"][label]["name"], CLASS_COLORS[j % len(CLASS_COLORS)])
-                                       for j, label in enumerate(labels)]
-    for j, (name, color) in enumerate(rows[: (height - 40) // 20]):
-        y = 40 + 20 * j
-        cv2.line(canvas, (x, y - 4), (x + 24, y - 4), color, 2)
-        cv2.putText(canvas, str(name)[:18], (x + 30, y), font, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
-    return canvas
+            axis.plot(xs, entry["overall"], color="black", linewidth=2.2, label="overall")
+        axis.set_xlim(0.0, float(xs[-1]) if xs.size and xs[-1] > 0 else 1.0)
+        axis.set_ylim(-0.02, 1.02)  # lines at 0 and 1 stay visible
+        axis.set_xlabel(x_label)
+        axis.set_title(f"{kind} accuracy")
+        axis.grid(alpha=0.3)
+    axes[0].set_ylabel("accuracy")
+    handles, names = axes[0].get_legend_handles_labels()
+    if handles:
+        figure.legend(handles, names, loc="outside right upper", fontsize="small")
+    return _bgr(figure)
+
+
+def plot_learning_curves(curves: dict, path, title="Learning curves", x_label="training steps",
+                         y_label="held-out ADD(-S)", y_limits=(0.0, 1.0), width=700, height=400) -> pathlib.Path:
+    """Writes a PNG of one line per variant: a metric against training steps.
+
+    Args:
+        curves: {variant name: [[step, value], ...]}; a variant without
+            points is left out of the chart. NaN values leave a gap.
+        path: the PNG file (written atomically).
+        title, x_label, y_label: str. y_limits: (low, high) or None (automatic).
+        width, height: int. Pixels of the image.
+    Returns:
+        pathlib.Path of the file. Raises ValueError for a curve that is not
+        a list of [step, value] pairs.
+    """
+    figure = _figure(width, height)
+    axis = figure.subplots()
+    for name, points in curves.items():
+        array = _points(name, points)
+        if len(array):
+            axis.plot(array[:, 0], array[:, 1], marker=".", label=str(name))
+    axis.set_xlabel(x_label)
+    axis.set_ylabel(y_label)
+    if y_limits is not None:
+        axis.set_ylim(*y_limits)
+    axis.set_title(title)
+    axis.grid(alpha=0.3)
+    if axis.get_legend_handles_labels()[0]:
+        axis.legend()
+    return _save_png(figure, path)
+
+
+def plot_bars(values: dict, path, title, unit, baseline=None, width=700, height=None) -> pathlib.Path:
+    """Writes a PNG bar chart of benchmark figures (one horizontal bar per entry, in order).
+
+    Args:
+        values: {name: float}, e.g. median milliseconds per graph.
+        path: the PNG file (written atomically).
+        title: str. unit: str written after each value (e.g. "ms").
+        baseline: a key of ``values`` or None; each bar is then labelled
+            with its ratio to it as well (the baseline is drawn grey).
+        width: int. height: int or None (60 pixels plus 32 per bar).
+    Returns:
+        pathlib.Path of the file. Raises ValueError for no values or an
+        unknown baseline.
+    """
+    if not values:
+        raise ValueError("plot_bars needs at least one value, got none.")
+    if baseline is not None and baseline not in values:
+        raise ValueError(f"baseline {baseline!r} is not one of the values {list(values)}.")
+    names = [str(name) for name in values]
+    numbers = np.asarray([float(value) for value in values.values()])
+    figure = _figure(width, height or 60 + 32 * len(names))
+    axis = figure.subplots()
+    colors = ["0.6" if name == baseline else "C0" for name in values]
+    positions = np.arange(len(names))
+    axis.barh(positions, numbers, color=colors)
+    axis.set_yticks(positions, names)
+    axis.invert_yaxis()  # the first entry on top, as in a table
+    reference = float(values[baseline]) if baseline is not None else None
+    for position, number in zip(positions, numbers):
+        text = f" {number:.3g} {unit}"
+        if reference:
+            text += f" ({number / reference:.2f}x)"
+        axis.text(number, position, text, va="center", fontsize="small")
+    axis.set_xlim(0.0, max(float(np.nanmax(numbers)), 1e-12) * 1.35)
+    axis.set_xlabel(unit)
+    axis.set_title(title)
+    axis.grid(axis="x", alpha=0.3)
+    return _save_png(figure, path)

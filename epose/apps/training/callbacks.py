@@ -1,4 +1,4 @@
-"""The callbacks of a training run: NaN guard, evaluation, best and resume checkpoints, learning rate, logs.
+"""The callbacks of a training run: progress, NaN guard, evaluation, best and resume checkpoints, learning rate, logs.
 
 The run folder they write (``epose.apps.runs`` has the format)::
 
@@ -8,7 +8,8 @@ The run folder they write (``epose.apps.runs`` has the format)::
     checkpoints/epoch-0003.weights.h5 last finished epoch: model and optimizer variables
     checkpoints/state.json            epoch, optimizer iterations, learning rate and the
                                       state of the best-checkpoint and learning-rate callbacks
-    logs/                             TensorBoard events (only with tensorboard installed)
+    logs/train/                       TensorBoard: losses, learning rate, images/s per epoch
+    logs/evaluation/                  TensorBoard: ADD(-S) and the other metrics, drawn poses
 
 Every file is written to a temporary name and renamed, so an interrupted
 run keeps its last good checkpoint and loses at most the epoch in progress.
@@ -18,8 +19,11 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import math
 import os
 import pathlib
+import shlex
+import sys
 import tempfile
 import time
 
@@ -28,7 +32,7 @@ import numpy as np
 import tensorflow as tf
 
 from efficientpose.weights import save_weights
-from epose.apps.runs import CHECKPOINT_DIR, STATE_FILE, read_state
+from epose.apps.runs import CHECKPOINT_DIR, CONFIG_FILE, STATE_FILE, read_state
 from epose.core.files import write_atomically
 from eval.callback import EvaluateCallback
 from generators.registry import dataset_entry
@@ -39,6 +43,10 @@ HISTORY_FILE = "history.csv"
 RECALIBRATION_BATCHES = 20
 RECALIBRATION_MOMENTUM = 0.8
 TENSORBOARD_DIR = "logs"
+# Evaluation images drawn into TensorBoard after each evaluation.
+TENSORBOARD_IMAGES = 3
+# Progress lines per epoch when the output is not a terminal (a log file, a pipe).
+QUIET_LINES_PER_EPOCH = 4
 # ReduceLROnPlateau of the original (on the mean ADD(-S) distance).
 PLATEAU = dict(factor=0.5, patience=25, min_delta=1e-4, cooldown=0, min_lr=1e-7)
 # EvaluateCallback log key of the mean ADD(-S) distance (the original's
@@ -77,6 +85,187 @@ class NaNGuard(keras.callbacks.Callback):
         if loss is not None and not np.isfinite(float(loss)):
             raise NaNLossError(f"the training loss became {float(loss)} at epoch {self.epoch + 1}, "
                                f"batch {batch + 1}")
+
+
+def format_duration(seconds) -> str:
+    """``H:MM:SS`` of a duration in seconds ("--:--:--" when unknown)."""
+    if seconds is None or not math.isfinite(seconds):
+        return "--:--:--"
+    seconds = int(round(max(seconds, 0.0)))
+    return f"{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
+
+
+def _count(number, noun) -> str:
+    return f"{number} {noun}" + ("" if number == 1 else "s")
+
+
+class Progress(keras.callbacks.Callback):
+    """What the run is doing: the first (tracing) step, losses, images/s and the ETA of the epoch and the run.
+
+    It replaces Keras's progress bar (``fit(verbose=0)``). On a terminal the
+    line of the current epoch is rewritten in place; otherwise (a log file,
+    a pipe) it prints one line every ``every`` steps and one at each epoch's
+    end, plain text without control characters. The first step of a process
+    traces the training graph and takes far longer than the others: it is
+    announced and timed on its own, and left out of images/s and the ETA.
+    The time between one epoch's end and the next epoch (evaluation,
+    checkpoints) counts in the run's ETA once it has been measured.
+
+    At each epoch's end it adds ``images_per_second`` to the logs (training
+    images per second of the epoch's timed steps, or of the whole epoch when
+    its only step was the first one), for TensorBoard and history.csv: place
+    it before the callbacks that write them.
+
+    Args:
+        epochs: int. The last epoch of the run (``--epochs``).
+        steps: int >= 1. Steps per epoch.
+        batch_size: int >= 1. Images per step (the global batch).
+        every: int >= 1 or None. Steps between lines when not on a terminal;
+            None: ``QUIET_LINES_PER_EPOCH`` lines per epoch.
+        stream: text stream written to (default sys.stdout, looked up when used).
+        interactive: bool or None. Rewrite one line per epoch in place; None:
+            when the stream is a terminal.
+        clock: () -> seconds, monotonic (``time.monotonic``).
+        evaluated: bool. Epochs end with an evaluation; until the first one
+            is timed, the run's ETA says it leaves them out.
+    """
+
+    def __init__(self, epochs, steps, batch_size, every=None, stream=None, interactive=None, clock=time.monotonic,
+                 evaluated=True):
+        super().__init__()
+        if steps < 1 or batch_size < 1:
+            raise ValueError(f"steps and batch_size must be >= 1, got steps={steps}, batch_size={batch_size}.")
+        if every is not None and every < 1:
+            raise ValueError(f"every must be >= 1 steps or None, got {every}.")
+        self.epochs, self.steps, self.batch_size = int(epochs), int(steps), int(batch_size)
+        self.every = int(every) if every is not None else max(1, math.ceil(self.steps / QUIET_LINES_PER_EPOCH))
+        self._stream, self._interactive, self.clock, self.evaluated = stream, interactive, clock, bool(evaluated)
+        self._epoch = self._epoch_start = self._epoch_end = None
+        self._first_step_start = None
+        self._traced = False
+        self._timed_since, self._timed_steps = None, 0
+        self._step_seconds = None  # mean of the last epoch with timed steps
+        self._overhead = None  # seconds from an epoch's end to the next epoch's start
+        self._width = 0
+
+    @property
+    def stream(self):
+        return self._stream if self._stream is not None else sys.stdout
+
+    @property
+    def interactive(self) -> bool:
+        if self._interactive is not None:
+            return bool(self._interactive)
+        isatty = getattr(self.stream, "isatty", None)
+        return bool(isatty and isatty())
+
+    # === Writing ===
+
+    def _line(self, text, final=True):
+        """Writes a line; on a terminal, a non-final line overwrites the current one."""
+        if self.interactive:
+            padding = " " * max(0, self._width - len(text))
+            self._width = 0 if final else len(text)
+            self.stream.write("\r" + text + padding + ("\n" if final else ""))
+        else:
+            self.stream.write(text + "\n")
+        self.stream.flush()
+
+    def _break_line(self):
+        """Ends a line being rewritten, so that other output starts on a line of its own."""
+        if self._width:
+            self.stream.write("\n")
+            self._width = 0
+
+    # === Rates ===
+
+    def step_seconds(self):
+        """Seconds per step: this epoch's timed steps, else the last epoch's; None before any."""
+        if self._timed_steps:
+            return (self.clock() - self._timed_since) / self._timed_steps
+        return self._step_seconds
+
+    def images_per_second(self):
+        seconds = self.step_seconds()
+        return self.batch_size / seconds if seconds else None
+
+    def eta(self, step):
+        """(seconds left in the epoch, seconds left in the run, whether the evaluations are included)."""
+        seconds = self.step_seconds()
+        if seconds is None:
+            return None, None, False
+        left_in_epoch = (self.steps - step) * seconds
+        later_epochs = max(self.epochs - self._epoch - 1, 0)
+        run = left_in_epoch + later_epochs * self.steps * seconds + (later_epochs + 1) * (self._overhead or 0.0)
+        return left_in_epoch, run, self._overhead is not None
+
+    def _status(self, step, logs, rate=None):
+        losses = [f"loss {float(logs['loss']):.4g}"] if "loss" in (logs or {}) else []
+        losses += [f"{key[:-len('_loss')]} {float(value):.4g}" for key, value in (logs or {}).items()
+                   if key.endswith("_loss") and key != "loss" and not key.startswith("val_")]
+        rate = rate or self.images_per_second()
+        epoch_eta, run_eta, complete = self.eta(step)
+        parts = [", ".join(losses), f"{rate:.2f} images/s" if rate else "-- images/s"]
+        if step < self.steps:
+            parts.append(f"epoch ETA {format_duration(epoch_eta)}")
+        pending = self.evaluated and not complete and run_eta is not None
+        parts.append(f"run ETA {format_duration(run_eta)}" + (" + evaluations" if pending else ""))
+        return "  ".join(part for part in parts if part)
+
+    # === Callback hooks ===
+
+    def on_epoch_begin(self, epoch, logs=None):
+        now = self.clock()
+        if self._epoch is None:
+            self._line(f"Training epochs {epoch + 1}-{self.epochs}: {_count(self.steps, 'step')} of "
+                       f"{_count(self.batch_size, 'image')} each"
+                       + ("" if self.interactive else f"; a progress line every {_count(self.every, 'step')}"))
+        elif self._epoch_end is not None:
+            self._overhead = now - self._epoch_end
+        self._epoch, self._epoch_start = epoch, now
+        self._timed_since, self._timed_steps = (now if self._traced else None), 0
+
+    def on_train_batch_begin(self, batch, logs=None):
+        if not self._traced and self._first_step_start is None:
+            eager = bool(getattr(self.model, "run_eagerly", False))
+            self._line("First step (run eagerly) ..." if eager else
+                       "Tracing the training step: the first step builds the graph and takes much longer "
+                       "than the others (a minute or more on a CPU) ...")
+            self._first_step_start = self.clock()
+
+    def on_train_batch_end(self, batch, logs=None):
+        now, step = self.clock(), batch + 1
+        if not self._traced:
+            self._traced = True
+            self._line(f"First step done in {now - self._first_step_start:.1f} s; the speed is measured "
+                       "from the next step on.")
+            self._timed_since, self._timed_steps = now, 0
+        else:
+            self._timed_steps += 1
+        if step >= self.steps or self.step_seconds() is None:
+            return  # the epoch's line follows, or no step has been timed yet
+        text = f"Epoch {self._epoch + 1}/{self.epochs} step {step}/{self.steps}  {self._status(step, logs)}"
+        if self.interactive:
+            self._line(text, final=False)
+        elif step % self.every == 0:
+            self._line(text)
+
+    def on_epoch_end(self, epoch, logs=None):
+        now = self.clock()
+        if self._timed_steps:
+            self._step_seconds = (now - self._timed_since) / self._timed_steps
+            rate = self.batch_size / self._step_seconds
+        else:
+            rate = self.steps * self.batch_size / max(now - self._epoch_start, 1e-9)
+        if logs is not None:
+            logs["images_per_second"] = rate
+        self._line(f"Epoch {epoch + 1}/{self.epochs} done in {format_duration(now - self._epoch_start)}  "
+                   f"{self._status(self.steps, logs, rate)}")
+        self._timed_steps = 0
+        self._epoch_end = now
+
+    def on_train_end(self, logs=None):
+        self._break_line()
 
 
 class BatchNormRecalibration(keras.callbacks.Callback):
@@ -119,6 +308,8 @@ class BatchNormRecalibration(keras.callbacks.Callback):
         if self._forward is None:
             model = self.model
             self._forward = tf.function(lambda image, camera: model([image, camera], training=True))
+            print(f"Recalibrating the BatchNorm statistics over {self.batches} training batches before each "
+                  "evaluation (the first time traces the forward pass) ...", flush=True)
         # The momentum is read when the function is traced (its first call);
         # training's own step was traced with the layers' momentum and keeps it.
         saved = [layer.momentum for layer in layers]
@@ -197,13 +388,15 @@ class ResumeCheckpoint(keras.callbacks.Callback):
     Writes ``checkpoints/epoch-NNNN.weights.h5`` (Keras 3 format: every
     model and optimizer variable), then ``checkpoints/state.json`` naming
     it, then removes the previous epoch's file; so state.json always names
-    a complete file.
+    a complete file. With ``config`` (a resumed run's new ``config.json``
+    dict) it writes ``config.json`` once, at the first epoch's end, before
+    state.json: a resume that fails before then leaves the old one.
     """
 
-    def __init__(self, run_dir, best, plateau, write=True):
+    def __init__(self, run_dir, best, plateau, write=True, config=None):
         super().__init__()
         self.folder = pathlib.Path(run_dir) / CHECKPOINT_DIR
-        self.best, self.plateau, self.write = best, plateau, write
+        self.best, self.plateau, self.write, self.config = best, plateau, write, config
 
     def _save_weights(self, name):
         # Keras picks the format by the file name's ending, so the temporary name keeps it.
@@ -223,6 +416,9 @@ class ResumeCheckpoint(keras.callbacks.Callback):
         self.folder.mkdir(parents=True, exist_ok=True)
         name = f"epoch-{epoch + 1:04d}.weights.h5"
         self._save_weights(name)
+        if self.config is not None:
+            write_atomically(self.folder.parent / CONFIG_FILE, json.dumps(self.config, indent=2, default=str))
+            self.config = None
         previous = read_state(self.folder.parent)
         optimizer = self.model.optimizer
         state = {
@@ -263,13 +459,19 @@ def monitors(args, validation_generator) -> dict:
 
 
 def _tensorboard_dir(args, run_dir, write_files):
-    """The TensorBoard folder, or None (not asked for, not writing, or tensorboard not installed)."""
+    """The TensorBoard folder, or None (not asked for, not writing, or tensorboard not installed).
+
+    Prints the command that opens it.
+    """
     folder = str(run_dir / TENSORBOARD_DIR) if args.tensorboard_dir is None else args.tensorboard_dir
     if folder and importlib.util.find_spec("tensorboard") is None:
         print("TensorBoard logging is off: the 'tensorboard' package is not installed (pip install tensorboard); "
               f"losses and metrics are written to {run_dir / HISTORY_FILE}.")
         return None
-    return folder if folder and write_files else None
+    if not (folder and write_files):
+        return None
+    print(f"Watch the run in TensorBoard (losses, ADD(-S), drawn poses): tensorboard --logdir {shlex.quote(folder)}")
+    return folder
 
 
 def _evaluation(model, validation_generator, args, tensorboard_dir):
@@ -279,22 +481,32 @@ def _evaluation(model, validation_generator, args, tensorboard_dir):
         save_path = os.path.join(save_path, entry.run_name(args))
     # The model itself, not its .prediction view: evaluation then sees every
     # detection down to the evaluation threshold, below the model's own filter.
-    return EvaluateCallback(model, validation_generator, every=1, tensorboard_dir=tensorboard_dir,
-                            verbose=1, save_path=save_path)
+    folder = None if tensorboard_dir is None else os.path.join(tensorboard_dir, "evaluation")
+    return EvaluateCallback(model, validation_generator, every=1, verbose=1, save_path=save_path,
+                            tensorboard_dir=folder, tensorboard_images=TENSORBOARD_IMAGES)
 
 
 def create_callbacks(model, validation_generator, args, run_dir, config, state, write_files=True,
-                     train_generator=None) -> list:
+                     train_generator=None, write_config=False) -> list:
     """The training callbacks, in the order they must run at the end of an epoch.
 
-    NaN guard -> BatchNorm recalibration (trained BatchNorm only) -> evaluation (adds ADD, ADD-S, ADD(-S), ... to the logs) ->
-    best checkpoint -> ReduceLROnPlateau -> history CSV -> TensorBoard ->
-    resume checkpoint (which records the others' state).
+    NaN guard -> progress (adds images_per_second to the logs) -> TensorBoard
+    (losses, learning rate, images/s in ``logs/train``) -> BatchNorm
+    recalibration (trained BatchNorm only) -> evaluation (adds ADD, ADD-S,
+    ADD(-S), ... to the logs; writes them and drawn poses to
+    ``logs/evaluation``) -> best checkpoint -> ReduceLROnPlateau -> history
+    CSV -> resume checkpoint (which records the others' state; with
+    ``write_config``, a resumed run's, it also writes ``config`` after the
+    first finished epoch).
     """
     run_dir = pathlib.Path(run_dir)
     chosen = config["monitors"]
     tensorboard_dir = _tensorboard_dir(args, run_dir, write_files)
-    callbacks = [NaNGuard()]
+    progress = Progress(args.epochs, args.steps, args.batch_size, every=args.log_every, evaluated=args.evaluation)
+    callbacks = [NaNGuard(), progress]
+    # Before the evaluation, so that its metrics are written once, to logs/evaluation.
+    if tensorboard_dir:
+        callbacks.append(keras.callbacks.TensorBoard(log_dir=tensorboard_dir, histogram_freq=0, write_graph=False))
     if args.no_freeze_bn and train_generator is not None:
         callbacks.append(BatchNormRecalibration(train_generator))
     if args.evaluation:
@@ -308,7 +520,6 @@ def create_callbacks(model, validation_generator, args, run_dir, config, state, 
     callbacks += [best, plateau] if args.lr_schedule == "plateau" else [best]
     if write_files:
         callbacks.append(keras.callbacks.CSVLogger(str(run_dir / HISTORY_FILE), append=state is not None))
-    if tensorboard_dir:
-        callbacks.append(keras.callbacks.TensorBoard(log_dir=tensorboard_dir, histogram_freq=0, write_graph=False))
-    callbacks.append(ResumeCheckpoint(run_dir, best, plateau, write=write_files))
+    callbacks.append(ResumeCheckpoint(run_dir, best, plateau, write=write_files,
+                                      config=config if write_config else None))
     return callbacks

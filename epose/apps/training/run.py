@@ -12,7 +12,11 @@ dataset lacks, ``--batch-size 0``, an ``--image-size`` that is not a
 multiple of 128, incompatible weights, ...) ends with a message and exit
 code 2 (``EXIT_BAD_INPUT``), checked before any model is built where
 possible; a loss that becomes NaN or infinite stops training with exit
-code 3 (``EXIT_NAN``) and leaves the last good checkpoint in place.
+code 3 (``EXIT_NAN``) and leaves the last good checkpoint in place. Ctrl-C
+ends it with code 130 and one line saying how to resume; the run folder is
+locked while the run lasts (``resume.locked_run_folder``), and a resumed run
+rewrites ``config.json`` only once an epoch has finished, so a resume that
+fails leaves it as it was.
 """
 
 from __future__ import annotations
@@ -21,22 +25,26 @@ import dataclasses
 import json
 import os
 import pathlib
+import shlex
 import sys
+import time
 
 import keras
 
+from epose.apps.cli_contract import run_cli
 from epose.apps.runs import CHECKPOINT_DIR, CONFIG_FILE, RUN_FORMAT, RUN_VERSION, STATE_FILE, BadInput, read_state
 from epose.apps.training import network
-from epose.apps.training.callbacks import HISTORY_FILE, NaNLossError, create_callbacks, monitors
+from epose.apps.training.callbacks import HISTORY_FILE, NaNLossError, Progress, create_callbacks, monitors
 from epose.apps.training.cli import ORIGINAL_STEPS, parse_args
 from epose.apps.training.distribute import create_strategy, is_chief, set_precision
 from epose.apps.training.recipe import warmup_steps
-from epose.apps.training.resume import prepare_run_folder, restore_checkpoint
+from epose.apps.training.resume import locked_run_folder, restore_checkpoint
+from epose.core.cli import EXIT_BAD_INPUT, EXIT_OK, Interrupted
 from epose.core.files import write_atomically
 from generators import registry
 from generators.keras_dataset import StepDataset
 
-EXIT_OK, EXIT_BAD_INPUT, EXIT_NAN = 0, 2, 3
+EXIT_NAN = 3
 
 
 @dataclasses.dataclass
@@ -76,6 +84,8 @@ def create_generators(args) -> dict:
     registry.resolve_dataset_path(args)
     options = dict(phi=args.phi, image_size=args.image_size, batch_size=args.batch_size, points=args.loss_points,
                    num_points=args.num_loss_points, scale_targets=args.scale_subnet, seed=args.seed)
+    if getattr(args, "loss_model_from", None) is not None:
+        options["loss_model_from"] = args.loss_model_from
     train = registry.create_generator(
         args, "train", shuffle=True, use_6dof_augmentation=not args.no_6dof_augmentation,
         use_color_augmentation=not args.no_color_augmentation, **options)
@@ -150,9 +160,11 @@ def _model(args, strategy, generator, run_dir, state):
 
 def _fit(model, data, validation_generator, args, callbacks, run_dir, initial_epoch) -> TrainResult:
     """Runs ``fit``; a NaN loss ends it with ``EXIT_NAN`` and a message naming the last good checkpoint."""
+    # Progress replaces Keras's bar (which writes a line per step and colour codes into a log file).
+    verbose = 0 if any(isinstance(callback, Progress) for callback in callbacks) else 1
     try:
         history = model.training.fit(
-            data, epochs=args.epochs, initial_epoch=initial_epoch, verbose=1, callbacks=callbacks,
+            data, epochs=args.epochs, initial_epoch=initial_epoch, verbose=verbose, callbacks=callbacks,
             validation_data=validation_generator if args.compute_val_loss else None,
         )
     except NaNLossError as error:
@@ -173,11 +185,27 @@ def train(argv=None, extra_callbacks=()) -> TrainResult:
         argv: command-line arguments (without the program name); None: sys.argv.
         extra_callbacks: further keras callbacks (tests), run after the others.
     Returns:
-        TrainResult. Raises ``BadInput`` for bad input.
+        TrainResult. Raises ``BadInput`` for bad input, ``epose.core.cli.Interrupted``
+        (a KeyboardInterrupt naming the resume command) on Ctrl-C.
     """
     args = parse_args(argv)
     _complete_arguments(args)
-    run_dir, state = prepare_run_folder(args)
+    with locked_run_folder(args, write=is_chief()) as (run_dir, state):
+        try:
+            return _train(args, run_dir, state, extra_callbacks)
+        except KeyboardInterrupt:
+            raise Interrupted(_resume_hint(run_dir)) from None
+
+
+def _resume_hint(run_dir) -> str:
+    """The line printed on Ctrl-C: how to continue the run, if there is one to continue."""
+    if (pathlib.Path(run_dir) / CONFIG_FILE).is_file():
+        return f"stopped; resume with python train.py --resume {shlex.quote(str(run_dir))}"
+    return f"stopped before the run started in {run_dir}; there is nothing to resume, run the command again"
+
+
+def _train(args, run_dir, state, extra_callbacks) -> TrainResult:
+    """``train`` in the locked run folder."""
     print(f"Run folder: {run_dir}")
 
     keras.utils.set_random_seed(args.seed)
@@ -195,14 +223,17 @@ def train(argv=None, extra_callbacks=()) -> TrainResult:
         args.warmup_steps = warmup_steps(args.epochs, args.steps)
     print(f"Building EfficientPose phi {args.phi} ({train_generator.num_classes()} classes, input "
           f"{train_generator.image_size} px, {replicas} replica(s), {policy}) ...", flush=True)
+    start = time.monotonic()
     model, initial_epoch = _model(args, strategy, train_generator, run_dir, state)
+    print(f"Built in {time.monotonic() - start:.1f} s: {model.training.count_params():,} parameters.", flush=True)
 
     config = run_config(args, model, train_generator, monitors(args, validation_generator))
     write_files = is_chief()
-    if write_files:
+    # A resumed run keeps its config.json until an epoch has finished (ResumeCheckpoint writes it).
+    if write_files and args.resume is None:
         write_atomically(run_dir / CONFIG_FILE, json.dumps(config, indent=2, default=str))
     callbacks = create_callbacks(model, validation_generator, args, run_dir, config, state, write_files,
-                                 train_generator=train_generator)
+                                 train_generator=train_generator, write_config=args.resume is not None)
     callbacks += list(extra_callbacks)
     if initial_epoch >= args.epochs:
         print(f"{run_dir} finished {initial_epoch} epochs already (--epochs {args.epochs}); nothing to do.")
@@ -213,9 +244,5 @@ def train(argv=None, extra_callbacks=()) -> TrainResult:
 
 
 def main(argv=None) -> int:
-    """Entry point of ``train.py``; returns the exit code (0, 2 bad input, 3 NaN loss)."""
-    try:
-        return train(argv).exit_code
-    except BadInput as error:
-        print(f"train.py: error: {error}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+    """Entry point of ``train.py``; returns the exit code (0, 2 bad input, 3 NaN loss, 130 on Ctrl-C)."""
+    return run_cli(lambda arguments: train(arguments).exit_code, argv, prog="train.py")
