@@ -1,4 +1,4 @@
-"""End-to-end runtime of phi-0 models in Keras, ONNX Runtime and TFLite, as the original's benchmark_runtime.py.
+"""End-to-end runtime of phi-0 models in Keras, ONNX Runtime, TFLite and OpenVINO, as the original's benchmark_runtime.py.
 
 For EfficientPose phi 0, ePose phi 0 (BatchNorm heads, scale subnet) and the
 detector alone (backbone, BiFPN, box and class nets), in each runtime:
@@ -11,6 +11,17 @@ alternately with each row (paired, in blocks of 5 calls after an untimed
 one), because a shared machine's load changes within a run and ONNX Runtime
 suffers more from it than TensorFlow.
 Goal (issue 6): ONNX Runtime end to end at phi 0 at most 0.8x the B0 line.
+Goals (issue 14): OpenVINO f32 end to end no slower than ONNX Runtime f32;
+EfficientPose end to end at most 0.45x the B0 line in the fastest precision
+whose held-out ADD(-S) stays within 1 point of f32 (``benchmark.py precision``).
+
+OpenVINO runs the IR of ``python -m efficientpose.export --format openvino``
+in each precision: ``openvino-f32``, ``openvino-bf16`` (only on a CPU whose
+OpenVINO plugin reports BF16; the row is skipped elsewhere) and
+``openvino-int8``, calibrated on ``--calibration-images`` random images
+preprocessed as inference does (latency does not depend on what the
+calibration saw; accuracy is ``benchmark.py precision``'s). The detector
+alone has no OpenVINO rows.
 
 ONNX Runtime runs twice: ``onnxruntime-spin`` as ``ExportedModel`` loads it
 by default, which is ONNX Runtime's own default (worker threads spin between
@@ -23,7 +34,7 @@ in numpy for TFLite and for the detector. Weights are random unless
 ``--weights`` gives a trained phi-0 file (then random scores leave no
 detection above 0.5 and postprocessing measures its fixed cost only).
 
-    python benchmark.py runtime [--runs 15] [--runtimes keras,onnxruntime,tflite]
+    python benchmark.py runtime [--runs 15] [--runtimes keras,onnxruntime,tflite,openvino-f32,openvino-int8]
 """
 
 from __future__ import annotations
@@ -36,7 +47,9 @@ import numpy as np
 
 from benchmarks.timing import time_interleaved
 
-RUNTIMES = ("keras", "onnxruntime", "onnxruntime-spin", "tflite")
+OPENVINO_RUNTIMES = ("openvino-f32", "openvino-bf16", "openvino-int8")
+RUNTIMES = ("keras", "onnxruntime", "onnxruntime-spin", "tflite", *OPENVINO_RUNTIMES)
+CALIBRATION_IMAGES = 32
 # Consecutive timed calls of one row before the paired baseline's turn (see time_interleaved).
 BLOCK = 5
 VARIANTS = {
@@ -105,8 +118,12 @@ def _detector_export(detector, runtime, folder):
     return lambda image, camera: runner(image=image)
 
 
-def pipeline(variant, runtime, folder, weights=None):
-    """dict of callables: preprocess(rgb) -> (image, camera, scale), network, postprocess."""
+def pipeline(variant, runtime, folder, weights=None, calibration_images=CALIBRATION_IMAGES):
+    """(preprocess(rgb) -> (image, camera, scale), network, postprocess) callables.
+
+    Raises:
+        ValueError: ``openvino-bf16`` on a CPU without bfloat16 units.
+    """
     import efficientpose as ep
     from epose.apps.detection_filter import filter_detections
     from epose.apps.export import export_model
@@ -127,6 +144,14 @@ def pipeline(variant, runtime, folder, weights=None):
         image, scale = ep.preprocess_image(rgb, image_size=size)
         return image[None], ep.camera_parameters(K, scale)[None], scale
 
+    def openvino_network(precision):
+        calibration = None
+        if precision == "int8":
+            calibration = [preprocess(_image(seed))[:2] for seed in range(1, calibration_images + 1)]
+        path = export_model(model, "openvino", os.path.join(folder, f"model_{precision}.xml"), precision=precision,
+                            calibration=calibration, batch_size=1)
+        return ExportedModel(path).predict
+
     if kind == "detector":
         detector = detector_model(model)
         network = (_keras_network(detector, False) if runtime == "keras"
@@ -141,6 +166,8 @@ def pipeline(variant, runtime, folder, weights=None):
     else:
         if runtime == "keras":
             network = _keras_network(model.prediction, True)
+        elif runtime in OPENVINO_RUNTIMES:
+            network = openvino_network(runtime.split("-")[1])
         else:
             fmt = "tflite" if runtime == "tflite" else "onnx"
             path = export_model(model, fmt, os.path.join(folder, f"model.{fmt}"))
@@ -180,12 +207,14 @@ def measure(preprocess, network, postprocess, runs, warmup, rgb, baseline):
     return {stage: time_paired(call, baseline, runs, warmup) for stage, call in calls.items()}
 
 
-def run(runs=15, warmup=5, runtimes=RUNTIMES, variants=tuple(VARIANTS), weights=None):
+def run(runs=15, warmup=5, runtimes=RUNTIMES, variants=tuple(VARIANTS), weights=None,
+        calibration_images=CALIBRATION_IMAGES):
     """Measures every variant in every runtime.
 
     Returns:
         {"baseline": stats, "baseline (end of run)": stats,
-         (variant, runtime, stage): (stats, paired baseline stats)}; seconds.
+         (variant, runtime, stage): (stats, paired baseline stats),
+         "skipped": [(variant, runtime, reason)]}; seconds.
     """
     import keras
     import tensorflow as tf
@@ -198,11 +227,18 @@ def run(runs=15, warmup=5, runtimes=RUNTIMES, variants=tuple(VARIANTS), weights=
     call = tf.function(lambda x: b0(x, training=False))
     x = np.random.default_rng(0).standard_normal((1, 512, 512, 3)).astype(np.float32)
     results["baseline"] = time_calls(lambda: call(x).numpy(), runs, warmup)
+    results["skipped"] = []
     with tempfile.TemporaryDirectory(prefix="epose_bench_") as folder:
         for variant in variants:
             for runtime in runtimes:
-                stages = measure(*pipeline(variant, runtime, folder, weights), runs, warmup, rgb,
-                                 lambda: call(x).numpy())
+                if VARIANTS[variant] == "detector" and runtime in OPENVINO_RUNTIMES:
+                    continue
+                try:
+                    parts = pipeline(variant, runtime, folder, weights, calibration_images)
+                except ValueError as error:  # bf16 on a CPU without it
+                    results["skipped"].append((variant, runtime, str(error)))
+                    continue
+                stages = measure(*parts, runs, warmup, rgb, lambda: call(x).numpy())
                 for stage, stats in stages.items():
                     results[(variant, runtime, stage)] = stats
     # The baseline again at the end: a drift between the two shows a noisy machine.
@@ -215,8 +251,11 @@ def main(argv=None):
     parser.add_argument("--runs", type=int, default=15)
     parser.add_argument("--warmup", type=int, default=5)
     parser.add_argument("--runtimes", default=",".join(RUNTIMES), help=f"comma-separated subset of {RUNTIMES}")
-    parser.add_argument("--variants", default=None, help=f"comma-separated subset of {list(VARIANTS)}")
+    parser.add_argument("--variants", nargs="+", default=None,
+                        help=f"some of {list(VARIANTS)}, each by its name or its first word (e.g. ePose)")
     parser.add_argument("--weights", default=None, help="trained phi-0 weights (1 class) instead of random ones")
+    parser.add_argument("--calibration-images", type=int, default=CALIBRATION_IMAGES,
+                        help=f"openvino-int8: random images to calibrate on (default {CALIBRATION_IMAGES})")
     args = parser.parse_args(argv)
     from benchmarks.timing import format_row
 
@@ -224,21 +263,53 @@ def main(argv=None):
     unknown = sorted(set(runtimes) - set(RUNTIMES))
     if unknown:
         parser.error(f"unknown runtimes {unknown}; choose from {RUNTIMES}")
-    variants = tuple(args.variants.split(",")) if args.variants else tuple(VARIANTS)
-    results = run(args.runs, args.warmup, runtimes, variants, args.weights)
+    variants = tuple(VARIANTS)
+    if args.variants:
+        variants = tuple(v for v in VARIANTS if v in args.variants or v.split()[0] in args.variants)
+        unknown = [w for w in args.variants if not any(w in (v, v.split()[0]) for v in VARIANTS)]
+        if unknown:
+            parser.error(f"unknown variants {unknown}; choose from {list(VARIANTS)} (or their first words)")
+    results = run(args.runs, args.warmup, runtimes, variants, args.weights, args.calibration_images)
     baseline = results["baseline"]
     print(format_row("keras.applications.EfficientNetB0 512 (baseline)", baseline))
     print("Each row's ratio is to the B0 baseline timed alternately with it (paired, same load):")
     for key, (stats, paired) in ((k, v) for k, v in results.items() if isinstance(k, tuple)):
         print(format_row(" / ".join(key), stats, paired) + f"  (B0 paired {paired['median'] * 1e3:.1f} ms)")
     print(format_row("EfficientNetB0 baseline again, end of run", results["baseline (end of run)"], baseline))
-    for runtime in ("onnxruntime", "onnxruntime-spin"):
-        goal = results.get(("EfficientPose", runtime, "end to end"))
-        if goal:
-            ratio = goal[0]["median"] / goal[1]["median"]
-            print(f"Goal: {runtime} end to end, EfficientPose phi 0: {ratio:.2f}x the B0 line "
-                  f"({'met' if ratio <= 0.8 else 'NOT met'}, goal <= 0.80x)")
+    for variant, runtime, reason in results["skipped"]:
+        print(f"skipped {variant} / {runtime}: {reason}")
+    print("\n".join(goal_lines(results)))
     return results
+
+
+def _ratio(results, variant, runtime):
+    """Median end-to-end time over its paired B0 line's, or None if not measured."""
+    entry = results.get((variant, runtime, "end to end"))
+    return None if entry is None else entry[0]["median"] / entry[1]["median"]
+
+
+def goal_lines(results):
+    """The goal lines of issues 6 and 14 for the rows that were measured."""
+    lines = []
+    for runtime in ("onnxruntime", "onnxruntime-spin"):
+        ratio = _ratio(results, "EfficientPose", runtime)
+        if ratio is not None:
+            lines.append(f"Goal: {runtime} end to end, EfficientPose phi 0: {ratio:.2f}x the B0 line "
+                         f"({'met' if ratio <= 0.8 else 'NOT met'}, goal <= 0.80x)")
+    for variant in ("EfficientPose", "ePose (BN, scale subnet)"):
+        openvino = _ratio(results, variant, "openvino-f32")
+        onnx = [r for r in (_ratio(results, variant, n) for n in ("onnxruntime", "onnxruntime-spin")) if r]
+        if openvino is not None and onnx:
+            lines.append(f"Goal: {variant} openvino-f32 end to end {openvino:.2f}x vs ONNX Runtime's best "
+                         f"{min(onnx):.2f}x the B0 line ({'met' if openvino <= min(onnx) else 'NOT met'}, "
+                         "no slower)")
+        for runtime in OPENVINO_RUNTIMES:
+            ratio = _ratio(results, variant, runtime)
+            if ratio is not None and variant == "EfficientPose":
+                lines.append(f"Goal: EfficientPose {runtime} end to end {ratio:.2f}x the B0 line "
+                             f"({'met' if ratio <= 0.45 else 'NOT met'}, goal <= 0.45x where its ADD(-S) is "
+                             "within 1 point of f32: benchmark.py precision)")
+    return lines
 
 
 if __name__ == "__main__":

@@ -11,14 +11,20 @@ augmentation off: the step alone is timed) and measures, in the same process:
 * ``keras.applications.EfficientNetB0(weights=None)`` at 512 px, batch 1,
   inference mode: the B0 line of docs/BASELINES.md.
 
+Each batch size runs in each of ``--precisions``: ``f32`` (float32) and
+``bf16`` (``train.py --mixed-precision bf16``: mixed_bfloat16, losses and
+outputs float32; fast only on CPUs with AMX / AVX512-BF16), or ``fp16``.
+The B0 line stays float32 in every process.
+
 Reported: step ms, images/s, step / forward, step / B0 line and the peak RSS
 (``ru_maxrss``) of the process. docs/BASELINES.md has the original on this
 machine type: 600 ms a step at batch 1 (1.7 images/s, 7.7x the B0 line, peak
 RSS 2.8 GB) and 1605 ms at batch 4 (2.5 images/s, 20.6x, 5.4 GB). Goal: at
 least 1.2x the original's images/s, i.e. at most 7.7 / 1.2 = 6.4x the B0
-line at batch 1 and 20.6 / 1.2 = 17.1x at batch 4, with no more memory.
+line at batch 1 and 20.6 / 1.2 = 17.1x at batch 4, with no more memory; in
+bf16 (issue 14) at least 2x at batch 4.
 
-    python -m benchmarks.bench_train [--batch-sizes 1 4] [--runs 8] [--warmup 2]
+    python -m benchmarks.bench_train [--batch-sizes 1 4] [--precisions f32,bf16] [--runs 8] [--warmup 2]
 """
 
 from __future__ import annotations
@@ -32,11 +38,13 @@ import tempfile
 
 # The original EfficientPose on this machine type (docs/BASELINES.md): batch -> (B0 ratio, images/s, peak RSS GB).
 ORIGINAL = {1: (7.7, 1.7, 2.8), 4: (1605 / 78, 2.5, 5.4)}
-GOAL_SPEEDUP = 1.2
+GOAL_SPEEDUP = {"f32": 1.2, "bf16": 2.0, "fp16": 1.2}
+# The --mixed-precision value of each precision (None: float32).
+PRECISIONS = {"f32": None, "bf16": "bf16", "fp16": "fp16"}
 
 
-def measure(batch_size, data_dir, runs=8, warmup=2, image_size=None):
-    """Measures one batch size in this process; returns a dict (seconds, bytes)."""
+def measure(batch_size, data_dir, runs=8, warmup=2, image_size=None, precision="f32"):
+    """Measures one batch size in one precision (``PRECISIONS``) in this process; returns a dict (seconds, bytes)."""
     import resource
 
     import keras
@@ -45,6 +53,7 @@ def measure(batch_size, data_dir, runs=8, warmup=2, image_size=None):
 
     from benchmarks.timing import time_calls
     from epose.apps import training
+    from epose.apps.training.distribute import set_precision
     from generators.keras_dataset import StepDataset
 
     argv = ["--phi", "0", "--batch-size", str(batch_size), "--seed", "0", "--no-6dof-augmentation",
@@ -53,8 +62,12 @@ def measure(batch_size, data_dir, runs=8, warmup=2, image_size=None):
         argv[:0] = ["--image-size", str(image_size)]
     args = training.parse_args(argv)
     generator = training.create_generators(args)["train"]
-    model = training.create_model(args, generator)
-    training.compile_model(model, generator, args)
+    policy = set_precision(PRECISIONS[precision])
+    try:
+        model = training.create_model(args, generator)
+        training.compile_model(model, generator, args)
+    finally:
+        keras.mixed_precision.set_global_policy("float32")
     batches = [StepDataset(generator)[i] for i in range(min(len(generator), 3))]
     size = generator.image_size
 
@@ -81,6 +94,8 @@ def measure(batch_size, data_dir, runs=8, warmup=2, image_size=None):
     # The first step traces the training graph (about a minute on two cores); warm-up covers it.
     results = {
         "batch_size": batch_size,
+        "precision": precision,
+        "policy": policy,
         "image_size": size,
         "b0_line": time_calls(b0_line, runs=max(runs, 10), warmup=3),
         "forward": time_calls(forward, runs=runs, warmup=warmup),
@@ -93,17 +108,17 @@ def measure(batch_size, data_dir, runs=8, warmup=2, image_size=None):
 
 def report(results):
     """Lines of the table of ``measure`` results (one per batch size)."""
-    lines = [f"{'batch':>5} {'step ms':>9} {'images/s':>9} {'step/fwd':>9} {'step/B0':>8} {'B0 ms':>7} "
+    lines = [f"{'batch':>5} {'prec':>5} {'step ms':>9} {'images/s':>9} {'step/fwd':>9} {'step/B0':>8} {'B0 ms':>7} "
              f"{'RSS GB':>7}   original: step/B0  images/s  RSS GB   speedup vs original (by B0 ratio)"]
     for r in results:
-        b = r["batch_size"]
+        b, precision = r["batch_size"], r.get("precision", "f32")
         step, fwd = r["step"]["median"], r["forward"]["median"]
         b0 = min(r["b0_line"]["median"], r["b0_line_after"]["median"])
         ratio = step / b0
         original = ORIGINAL.get(b)
         orig = (f"{original[0]:17.1f} {original[1]:9.1f} {original[2]:7.1f}   {original[0] / ratio:5.2f}x "
-                f"(goal {GOAL_SPEEDUP}x)" if original else "")
-        lines.append(f"{b:>5} {step * 1e3:9.1f} {b / step:9.2f} {step / fwd:9.2f} {ratio:8.2f} {b0 * 1e3:7.1f} "
+                f"(goal {GOAL_SPEEDUP[precision]}x)" if original else "")
+        lines.append(f"{b:>5} {precision:>5} {step * 1e3:9.1f} {b / step:9.2f} {step / fwd:9.2f} {ratio:8.2f} {b0 * 1e3:7.1f} "
                      f"{r['peak_rss_bytes'] / 1e9:7.2f}   {orig}")
     return lines
 
@@ -111,6 +126,7 @@ def report(results):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 4])
+    parser.add_argument("--precisions", default="f32,bf16", help=f"comma-separated subset of {list(PRECISIONS)}")
     parser.add_argument("--runs", type=int, default=8)
     parser.add_argument("--warmup", type=int, default=2)
     parser.add_argument("--image-size", type=int, default=None, help="input side (default 512, phi 0)")
@@ -118,9 +134,13 @@ def main(argv=None):
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--data", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    precisions = [p for p in args.precisions.split(",") if p]
+    unknown = sorted(set(precisions) - set(PRECISIONS))
+    if unknown or not precisions:
+        parser.error(f"--precisions: unknown {unknown}; choose from {list(PRECISIONS)}")
 
-    if args.worker:  # one batch size, in its own process
-        result = measure(args.batch_sizes[0], args.data, args.runs, args.warmup, args.image_size)
+    if args.worker:  # one batch size and precision, in its own process
+        result = measure(args.batch_sizes[0], args.data, args.runs, args.warmup, args.image_size, precisions[0])
         print("RESULT " + json.dumps(result))
         return 0
 
@@ -131,9 +151,10 @@ def main(argv=None):
     results = []
     with tempfile.TemporaryDirectory() as data:
         make_linemod(data, object_ids=(1,), num_images=8, seed=0)
-        for batch in args.batch_sizes:
+        for batch, precision in ((b, p) for b in args.batch_sizes for p in precisions):
             command = [sys.executable, "-m", "benchmarks.bench_train", "--worker", "--data", data,
-                       "--batch-sizes", str(batch), "--runs", str(args.runs), "--warmup", str(args.warmup)]
+                       "--batch-sizes", str(batch), "--runs", str(args.runs), "--warmup", str(args.warmup),
+                       "--precisions", precision]
             if args.image_size:
                 command += ["--image-size", str(args.image_size)]
             env = dict(os.environ, TF_CPP_MIN_LOG_LEVEL="3")
@@ -143,7 +164,7 @@ def main(argv=None):
                 print(done.stdout[-2000:], done.stderr[-4000:], file=sys.stderr)
                 return 1
             results.append(json.loads(lines[-1][len("RESULT "):]))
-            print(f"batch {batch}: done", flush=True)
+            print(f"batch {batch} {precision}: done", flush=True)
     print("\n".join(report(results)))
     if args.json:
         with open(args.json, "w", encoding="utf-8") as handle:

@@ -123,13 +123,18 @@ def group_norm_specs(graph):
     return found
 
 
-def export_metadata(model, fmt, nms, output_names):
-    """The JSON-able description stored with an export (see ``epose.apps.export_format``)."""
+def export_metadata(model, fmt, nms, output_names, precision="f32", class_names=None):
+    """The JSON-able description stored with an export (see ``epose.apps.export_format``).
+
+    ``class_names`` ({class id: name} or None) is stored as ``{"0": name, ...}``.
+    """
     prediction = prediction_model(model)
     config = getattr(model, "config", None)
     return {
         "format": fmt,
         "nms": nms,
+        "precision": precision,
+        "class_names": {str(k): str(v) for k, v in (class_names or {}).items()},
         "image_size": int(prediction.inputs[0].shape[1]),
         "outputs": list(output_names),
         "filter": filter_config_of(prediction),

@@ -1,4 +1,4 @@
-"""Writers of a serving function as SavedModel, ONNX and TFLite, each atomic.
+"""Writers of a serving function as SavedModel, ONNX, TFLite and OpenVINO IR, each atomic.
 
 Every writer builds the export at a temporary path beside its target and moves
 it into place only when it is complete (``epose.core.files``): re-exporting
@@ -10,13 +10,16 @@ from __future__ import annotations
 
 import json
 import os
+import pathlib
+import shutil
 import tempfile
 import warnings
 
 import keras
 import tensorflow as tf
 
-from epose.apps.export_format import METADATA_FILE, METADATA_KEY, metadata_file
+from epose.apps import export_openvino
+from epose.apps.export_format import METADATA_FILE, METADATA_KEY, metadata_file, openvino_weights_file
 from epose.apps.onnx_rewrite import group_norms_to_instance_norms
 from epose.core.files import atomic_directory, write_atomically
 
@@ -70,11 +73,10 @@ def onnx_proto(serve, signature, opset=ONNX_OPSET):
     return optimizer.optimize_graph(graph, optimizers=passes).make_model("efficientpose")
 
 
-def write_onnx(serve, signature, path, metadata=None, opset=ONNX_OPSET, group_norms=()):
-    """An ONNX file of ``serve`` at ``path``, with ``metadata`` in its ``metadata_props``.
+def rewritten_onnx_proto(serve, signature, opset=ONNX_OPSET, group_norms=()):
+    """``onnx_proto`` with the GroupNormalization layers in ``group_norms`` (GroupNormSpec) rewritten.
 
-    The GroupNormalization layers in ``group_norms`` (GroupNormSpec) are
-    rewritten as InstanceNormalization in NCHW (``epose.apps.onnx_rewrite``),
+    They become InstanceNormalization in NCHW (``epose.apps.onnx_rewrite``),
     the same normalisation in a form that ONNX Runtime runs faster.
     """
     proto = onnx_proto(serve, signature, opset)
@@ -84,6 +86,12 @@ def write_onnx(serve, signature, path, metadata=None, opset=ONNX_OPSET, group_no
         if replaced < len(group_norms):
             warnings.warn(f"ONNX export: {len(group_norms) - replaced} of {len(group_norms)} GroupNormalization "
                           "layers kept tf2onnx's slower lowering (their converted nodes had another shape).")
+    return proto
+
+
+def write_onnx(serve, signature, path, metadata=None, opset=ONNX_OPSET, group_norms=()):
+    """An ONNX file of ``serve`` at ``path`` (``rewritten_onnx_proto``), with ``metadata`` in its ``metadata_props``."""
+    proto = rewritten_onnx_proto(serve, signature, opset, group_norms)
     if metadata is not None:
         entry = proto.metadata_props.add()
         entry.key, entry.value = METADATA_KEY, json.dumps(metadata)
@@ -104,3 +112,70 @@ def write_tflite(graph, serve, signature, path, metadata=None):
     if metadata is not None:
         write_atomically(metadata_file(path, "tflite"), json.dumps(metadata, indent=2))
     return path
+
+
+def write_openvino(graph, serve, signature, path, metadata=None, precision="f32", calibration=None,
+                   form=export_openvino.DEFAULT_GRAPH_FORM, group_norms=(), ignored_patterns=()):
+    """An OpenVINO IR of ``serve``: ``path`` (``.xml``) and its weights ``.bin`` beside it.
+
+    Args:
+        graph, serve, signature: as the other writers (``ServingGraph``).
+        path: the ``.xml`` file to write.
+        metadata: dict stored in the IR's ``rt_info`` under ``METADATA_KEY``.
+        precision: ``"f32"``, ``"bf16"`` (the same f32 IR, compiled with a bf16 hint)
+            or ``"int8"`` (quantized by NNCF on ``calibration``).
+        calibration: list of (image, camera) batches; required for int8.
+        form: graph form converted by OpenVINO (``export_openvino.GRAPH_FORMS``).
+        group_norms: GroupNormSpec rewritten in the ``"onnx"`` form.
+        ignored_patterns: node-name patterns NNCF leaves in float (int8).
+
+    Weights are stored in f32 (not OpenVINO's default f16 compression), so an
+    f32 export computes what the Keras model computes. Both files are written
+    beside their targets first; then the weights and the graph are renamed
+    into place one after the other (an error between the two puts the old
+    weights back), so an existing export is replaced only by a complete one.
+    """
+    ov = export_openvino.openvino_module()
+    export_openvino.check_precision(precision)
+    if precision == "int8" and not calibration:
+        raise ValueError("An int8 OpenVINO export needs calibration images (--calibration-data PATH).")
+    model = export_openvino.convert(
+        serve, signature, form,
+        write_savedmodel=lambda folder: _write_savedmodel_folder(graph, serve, signature, folder),
+        onnx_proto=lambda: rewritten_onnx_proto(serve, signature, group_norms=group_norms))
+    if precision == "int8":
+        model = export_openvino.quantize(model, calibration, ignored_patterns)
+    if metadata is not None:
+        model.set_rt_info(json.dumps(metadata), [METADATA_KEY])
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    folder = pathlib.Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    try:
+        ov.save_model(model, os.fspath(folder / "model.xml"), compress_to_fp16=False)
+        _replace_pair([(folder / "model.bin", openvino_weights_file(path)), (folder / "model.xml", path)])
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+    return path
+
+
+def _replace_pair(moves):
+    """Renames each (source, target) in order; if a later rename fails, the earlier targets get their old files back."""
+    done = []
+    try:
+        for source, target in moves:
+            backup = None
+            if target.exists():
+                backup = target.with_name(f".{target.name}.old")
+                os.replace(target, backup)
+            done.append((target, backup))
+            os.replace(source, target)
+    except BaseException:
+        for target, backup in reversed(done):
+            if backup is not None:
+                os.replace(backup, target)
+            elif target.exists():
+                target.unlink()
+        raise
+    for _, backup in done:
+        if backup is not None and backup.exists():
+            backup.unlink()

@@ -1,11 +1,12 @@
-"""Runs an export (SavedModel, ONNX or TFLite) like the Keras model: ``ExportedModel``.
+"""Runs an export (SavedModel, ONNX, TFLite or OpenVINO IR) like the Keras model: ``ExportedModel``.
 
     model = ExportedModel("model.onnx")
     outputs = model.predict(image, camera)      # same dict as EfficientPoseModel.predict_detections
 
-An ONNX export needs only ONNX Runtime and a TFLite export only a TFLite
-interpreter: TensorFlow, onnx and the interpreters are imported in the
-functions that need them, each an optional dependency of its own format.
+An ONNX export needs only ONNX Runtime, a TFLite export only a TFLite
+interpreter and an OpenVINO IR only OpenVINO: TensorFlow, onnx and the
+runtimes are imported in the functions that need them, each an optional
+dependency of its own format.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import warnings
 
 import numpy as np
 
+from epose.apps import export_openvino
 from epose.apps.detection_filter import DEFAULT_FILTER, filter_batch
 from epose.apps.export_format import DEFAULT_NMS, METADATA_KEY, detect_format, metadata_file
 from epose.core.config import ModelConfig
@@ -60,7 +62,11 @@ def read_metadata(path, fmt=None) -> dict:
     """The metadata stored with an export (``epose.apps.export_format``), or {} with a warning."""
     fmt = fmt or detect_format(path)
     file = metadata_file(path, fmt)
-    if file is None:
+    if fmt == "openvino":
+        model = export_openvino.openvino_module().Core().read_model(os.fspath(path))
+        if model.has_rt_info([METADATA_KEY]):
+            return json.loads(model.get_rt_info([METADATA_KEY]).astype(str))
+    elif file is None:
         import onnx  # optional: the ``export`` extra
 
         proto = onnx.load(os.fspath(path), load_external_data=False)
@@ -102,6 +108,22 @@ def _onnx_runner(path, providers, num_threads, spin):
     return run, side if isinstance(side, int) else None, session
 
 
+def _openvino_runner(path, precision, num_threads):
+    if precision == "bf16" and "BF16" not in export_openvino.cpu_capabilities():
+        warnings.warn(f"{path} is a bf16 export but this CPU has no bfloat16 units; running it in f32.")
+        precision = "f32"
+    compiled = export_openvino.compile_model(path, precision, num_threads)
+    request = compiled.create_infer_request()
+    names = [port.get_any_name() for port in compiled.outputs]
+    side = compiled.input("image").get_partial_shape()[1]
+
+    def run(image, camera):
+        results = request.infer({"image": image, "camera": camera})
+        return {name: np.array(results[port]) for name, port in zip(names, compiled.outputs)}
+
+    return run, side.get_length() if side.is_static else None, compiled
+
+
 def _tflite_runner(path, num_threads):
     interpreter = tflite_interpreter(path, None if num_threads is None else int(num_threads))
     runner = interpreter.get_signature_runner("serve")
@@ -116,21 +138,23 @@ def _tflite_runner(path, num_threads):
 
 
 class ExportedModel:
-    """Runs an exported model (SavedModel, ONNX or TFLite) like EfficientPoseModel.predict_detections.
+    """Runs an exported model (SavedModel, ONNX, TFLite, OpenVINO) like EfficientPoseModel.predict_detections.
 
     Args:
-        path: SavedModel folder, ``.onnx`` or ``.tflite`` file.
+        path: SavedModel folder, ``.onnx`` or ``.tflite`` file, or OpenVINO ``.xml``.
         score_threshold: float or None. With numpy NMS, the threshold to use instead
             of the exported model's; with in-graph NMS it can only raise the
             threshold (lower-scored detections are masked with -1).
         providers: ONNX Runtime execution providers (default CPU).
-        num_threads: int or None. Threads of ONNX Runtime / TFLite.
+        num_threads: int or None. Threads of ONNX Runtime / TFLite / OpenVINO.
         spin: bool. Let ONNX Runtime's threads spin between operators, its own
             default and the faster choice on cores of their own. Turn it off on
             a machine shared with busy processes, where spinning threads take
             the cores from the others and from each other.
     Attributes:
-        format, nms, image_size, metadata (dict), filter_config (dict), config (ModelConfig or None).
+        format, nms, precision ("f32", or an OpenVINO export's "bf16" / "int8"),
+        image_size, metadata (dict), filter_config (dict), config (ModelConfig or None),
+        class_names ({class id: name}, {} when the export carries none).
     """
 
     def __init__(self, path, score_threshold=None, providers=None, num_threads=None, spin=True):
@@ -140,6 +164,7 @@ class ExportedModel:
         self.format = detect_format(self.path)
         self.metadata = read_metadata(self.path, self.format)
         self.nms = self.metadata.get("nms", DEFAULT_NMS[self.format])
+        self.precision = self.metadata.get("precision", "f32")
         self.filter_config = {**DEFAULT_FILTER, **self.metadata.get("filter", {})}
         self.score_threshold = score_threshold
         if score_threshold is not None and self.nms == "numpy":
@@ -148,6 +173,8 @@ class ExportedModel:
             self._run, size, self._backend = _savedmodel_runner(self.path)
         elif self.format == "onnx":
             self._run, size, self._backend = _onnx_runner(self.path, providers, num_threads, bool(spin))
+        elif self.format == "openvino":
+            self._run, size, self._backend = _openvino_runner(self.path, self.precision, num_threads)
         else:
             self._run, size, self._backend = _tflite_runner(self.path, num_threads)
         self.image_size = int(self.metadata.get("image_size") or size)
@@ -157,6 +184,11 @@ class ExportedModel:
         """The ModelConfig stored with the export, or None."""
         values = self.metadata.get("model_config")
         return None if values is None else ModelConfig.from_dict(values)
+
+    @property
+    def class_names(self):
+        """{class id: name} stored with the export, or {}."""
+        return {int(k): str(v) for k, v in (self.metadata.get("class_names") or {}).items()}
 
     def predict_raw(self, image, camera):
         """The graph's own outputs by name (per-anchor outputs for numpy NMS)."""
