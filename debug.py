@@ -9,7 +9,9 @@ those of ``train.py`` (``generators.registry``).
     python debug.py --out debug_images --num-images 8 --anchors linemod PATH --object-id 8
     python debug.py occlusion PATH --draw-2d-bboxes
 
-Exit codes: 0, or 2 for bad input (one message on stderr).
+Options may come before or after the dataset subcommand. Exit codes
+(``epose.core.cli``): 0; 2 for bad input (one message on stderr, also for an
+unreadable image or an ``--out`` that cannot be written); 130 on Ctrl-C.
 """
 
 from __future__ import annotations
@@ -21,12 +23,12 @@ import sys
 import cv2
 import numpy as np
 
-from epose.core import geometry
+from epose.apps.cli_contract import run_cli
+from epose.core import cli, geometry
 from epose.core.anchors import anchors_for_shape, assign_anchors
 from epose.core.drawing import draw_box, draw_label, draw_posed_cube
 from generators import registry
 
-EXIT_OK, EXIT_BAD_INPUT = 0, 2
 CUBE_COLOR, BOX_COLOR, ANCHOR_COLOR, LABEL_COLOR = (0, 255, 0), (0, 0, 255), (255, 255, 0), (255, 255, 255)
 
 
@@ -47,13 +49,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--draw-2d-bboxes", action="store_true")
     parser.add_argument("--no-color-augmentation", action="store_true")
     parser.add_argument("--no-6dof-augmentation", action="store_true")
-    return parser
+    return cli.share_options(parser)
 
 
 def parse_args(argv) -> argparse.Namespace:
     """The checked arguments; argparse exits with code 2 on a bad option."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = cli.parse_args(parser, argv)
     if args.dataset_type is None:
         parser.error(f"choose a dataset: {registry.DATASET_USAGE}")
     if args.num_images < 1:
@@ -116,15 +118,16 @@ def run(generator, args):
     return written
 
 
-def main(argv=None) -> int:
-    """Entry point of ``debug.py``; returns the exit code (0, or 2 for bad input)."""
+def _main(argv) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
-    try:
-        run(create_generator(args), args)
-    except (registry.DatasetError, OSError) as error:
-        print(f"debug.py: error: {error}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    return EXIT_OK
+    cli.check_output_folder(args.out, "--out")
+    run(create_generator(args), args)
+    return cli.EXIT_OK
+
+
+def main(argv=None) -> int:
+    """Entry point of ``debug.py``; returns the exit code (0, 2 for bad input, 130 on Ctrl-C)."""
+    return run_cli(_main, argv, prog="debug.py")
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""BOP results: the CSV of pose estimates that bop_toolkit scores (``scripts/eval_bop19_pose.py``).
+"""BOP results: the CSV of pose estimates that bop_toolkit scores.
 
 The file (bop_toolkit's ``inout.load_bop_results`` / ``save_bop_results``, "bop19")::
 

@@ -1,4 +1,4 @@
-"""KITTI object evaluation as the official devkit (``evaluate_object.cpp``) computes it.
+"""KITTI object evaluation as the official KITTI devkit computes it.
 
 Boxes are given as KITTI labels give them, in the (rectified) camera frame:
 ``bbox`` (x1, y1, x2, y2) pixels, ``location`` (x, y, z) the centre of the

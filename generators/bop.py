@@ -1,6 +1,6 @@
 """BOP datasets (LM, LM-O, YCB-V, T-LESS, every BOP challenge set) as a training generator.
 
-Layout (bop_toolkit's ``docs/bop_datasets_format.md``, "BOP-scenewise")::
+Layout (BOP-scenewise; docs/formats/bop.md)::
 
     DATASET/models/models_info.json          {obj_id: {diameter, min_x.., size_z, [symmetries_discrete],
                                                [symmetries_continuous]}}, mm
@@ -22,9 +22,8 @@ What is read, and how:
 * one class per selected object id (``object_ids``, default every object of
   ``models_info.json``), named ``obj_OBJID``;
 * an instance is annotated when its object is selected and its
-  ``visib_fract >= min_visibility`` (default 0.1: bop_toolkit's
-  ``enumerate_test_targets.py`` makes the BOP'19 test targets of the instances
-  at least 10 % visible) and some pixel of it is visible; an image without
+  ``visib_fract >= min_visibility`` (default 0.1: the BOP'19 test targets are
+  the instances at least 10 % visible) and some pixel of it is visible; an image without
   such an instance is skipped (counted in ``self.skipped``);
 * the 2D box is ``bbox_visib`` (the visible part, as the masks give it in the
   Linemod layout): ``[x, y, w, h]`` with ``w = x_max - x_min`` in bop_toolkit,

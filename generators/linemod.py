@@ -11,7 +11,11 @@ Layout (DenseFusion / EfficientPose preprocessing)::
     DATASET/models/models_info.yml     {obj_id: {diameter, min_x.., size_x..}}, mm
 
 As the original, 2D boxes come from the masks (``obj_bb`` is not used) and
-the intrinsics are read per image from ``info.yml``.
+the intrinsics are read per image from ``info.yml``. A synthetic dataset
+(``generators.synthetic``) also holds ``DATASET/synthetic_info.yml``
+(``epose.core.datasets.OWN_OBJECTS_FILE``): its objects' own names and
+symmetric flags then win over Linemod's (the lego brick in the driller's
+slot is "lego", and symmetric).
 
 ``LinemodFormatGenerator`` reads one scene folder of this layout through a
 few hooks (which objects to annotate, where their masks are, which mask
@@ -71,10 +75,19 @@ def read_mask(path):
     """(H, W) uint8 mask of a PNG (the channel maximum for colour files)."""
     mask = cv2.imread(path, cv2.IMREAD_UNCHANGED)
     if mask is None:
-        raise OSError(f"Cannot read the mask {path}.")
+        raise OSError(f"Cannot read the mask {path} (not an image file, or damaged): replace it, or remove its "
+                      "image id from the split file.")
     if mask.ndim == 3:
         mask = mask[..., :3].max(axis=2)
     return np.ascontiguousarray(mask.astype(np.uint8))
+
+
+def read_own_objects(dataset_path):
+    """{object id: datasets.ObjectFacts} a dataset says of its own objects; {} for a real Linemod."""
+    path = os.path.join(os.fspath(dataset_path), datasets.OWN_OBJECTS_FILE)
+    if not os.path.isfile(path):
+        return {}
+    return datasets.own_objects(read_yaml(path, "synthetic dataset description"), path)
 
 
 def read_split(path):
@@ -94,7 +107,10 @@ class LinemodFormatGenerator(Generator):
 
     Subclasses set the class tables and override the hooks
     ``select_ground_truth``, ``mask_folder``, ``mask_value_of`` and
-    ``requires_instance``.
+    ``requires_instance``. A class of one object is renamed after the
+    object's own name where the dataset gives one (``read_own_objects``); a
+    subclass that leaves ``symmetric_object_ids`` None gets the dataset's own
+    symmetric objects, or else the default convention's.
 
     Args:
         dataset_path: str. The dataset root (holding ``data/`` and ``models/``).
@@ -131,6 +147,16 @@ class LinemodFormatGenerator(Generator):
         self.image_extension = image_extension
         self.annotated_object_ids = tuple(int(i) for i in object_ids)
 
+        # === The dataset's own names and symmetric objects (a synthetic dataset's) ===
+        self.own_objects = read_own_objects(self.dataset_path)
+        if self.own_objects:
+            self.class_to_name = {label: self.object_name(ids[0]) if len(ids) == 1 else self.class_to_name[label]
+                                  for label, ids in self.class_object_ids.items()}
+        if getattr(self, "symmetric_object_ids", None) is None:
+            self.symmetric_object_ids = (
+                frozenset(i for i, facts in self.own_objects.items() if facts.symmetric) if self.own_objects
+                else datasets.symmetric_object_ids(self.dataset_name))
+
         # === Models ===
         models_info_path = os.path.join(self.model_path, "models_info.yml")
         self.all_models_info = read_models_info(models_info_path)
@@ -147,7 +173,7 @@ class LinemodFormatGenerator(Generator):
                 )
             points = read_ply_vertices(os.path.join(self.model_path, f"obj_{object_id:02d}.ply"), object_id)
             self.object_models[object_id] = ObjectModel(
-                object_id, datasets.object_name(object_id), self.all_models_info[object_id], points
+                object_id, self.object_name(object_id), self.all_models_info[object_id], points
             )
 
         # === Split and ground truth ===
@@ -169,6 +195,11 @@ class LinemodFormatGenerator(Generator):
                 f"(skipped: { {k: len(v) for k, v in self.skipped.items()} })."
             )
         super().__init__(**kwargs)
+
+    def object_name(self, object_id):
+        """The dataset's own name of an object, else Linemod's."""
+        own = self.own_objects.get(int(object_id))
+        return own.name if own is not None else datasets.object_name(object_id)
 
     # === Hooks ===
     def select_ground_truth(self, image_id, entries):
@@ -235,7 +266,8 @@ class LinemodFormatGenerator(Generator):
         path = self.examples[image_index].image_path
         image = cv2.imread(path, cv2.IMREAD_COLOR)
         if image is None:
-            raise OSError(f"Cannot read the image {path}.")
+            raise OSError(f"Cannot read the image {path} (not an image file, or damaged): replace it, or remove its "
+                          f"id from {self.data_file}.")
         return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
     def load_mask(self, image_index):
@@ -261,14 +293,15 @@ class LinemodGenerator(LinemodFormatGenerator):
             falls back to ``generators.default_data.default_linemod_path()``).
         object_id: int. The Linemod object (e.g. 8 for the driller).
         train: bool. ``train.txt`` or ``test.txt``.
-        symmetric: ``"bop"`` (default: ids 3, 7, 10, 11), ``"efficientpose"``
+        symmetric: None (default: the dataset's own symmetric objects, else
+            ``"bop"``), ``"bop"`` (ids 3, 7, 10, 11), ``"efficientpose"``
             (10, 11) or an iterable of symmetric object ids.
         **kwargs: the ``Generator`` arguments (phi, batch_size, points, ...).
     """
 
-    def __init__(self, dataset_path, object_id, train=True, symmetric=datasets.DEFAULT_SYMMETRY_CONVENTION, **kwargs):
+    def __init__(self, dataset_path, object_id, train=True, symmetric=None, **kwargs):
         self.object_id = int(object_id)
-        self.symmetric_object_ids = datasets.symmetric_object_ids("linemod", symmetric)
+        self.symmetric_object_ids = None if symmetric is None else datasets.symmetric_object_ids("linemod", symmetric)
         name = datasets.object_name(self.object_id)
         self.class_to_name = {0: name}
         self.class_labels_to_object_ids = {0: self.object_id}

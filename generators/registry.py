@@ -112,6 +112,9 @@ def _linemod_arguments(parser):
 
 def _occlusion_arguments(parser):
     parser.add_argument("occlusion_path", help="Linemod_preprocessed root with data/02/merged_masks, valid_poses")
+    parser.add_argument("--object-ids", type=int, nargs="+", default=None, metavar="ID",
+                        help="the objects annotated (default all eight: 1 5 6 8 9 10 11 12); the others are "
+                             "background")
 
 
 def _nuscenes_arguments(parser):
@@ -159,6 +162,8 @@ def _linemod(path, args, train, **options):
 
 
 def _occlusion(path, args, train, **options):
+    if getattr(args, "object_ids", None):
+        options["object_ids"] = tuple(args.object_ids)
     return OcclusionGenerator(path, train=train, one_class=getattr(args, "one_class", False), **options)
 
 
@@ -213,6 +218,9 @@ def dataset_entry(name) -> DatasetEntry:
 
 def add_dataset_subcommands(parser, prog):
     """Adds one subcommand per dataset to ``parser``; the chosen one is ``args.dataset_type``.
+
+    A script then calls ``epose.core.cli.share_options(parser)`` after its last
+    option, so that its options are accepted after the subcommand too.
 
     Args:
         parser: argparse.ArgumentParser of a script.

@@ -12,19 +12,23 @@ The datasets and their arguments come from ``generators.registry``.
 ``--weights`` is an original EfficientPose / ePose ``.h5`` (then ``--phi``,
 ``--scale-subnet`` and ``--norm`` describe it; the class count comes from
 the dataset), this project's weights file or a ``train.py`` run folder
-(its ``config.json`` describes the model). Bad input exits with code 2.
+(its ``config.json`` describes the model). Options may come before or after
+the dataset subcommand; bad input exits with code 2 and one message, Ctrl-C
+with 130 (``epose.core.cli``). The output files and folders are checked
+before the evaluation starts.
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 
+from epose.apps.cli_contract import run_cli
 from epose.apps.runs import BadInput, class_names, load_model, model_config, resolve_weights
+from epose.core import cli
 from epose.core.outputs import EVALUATION_SCORE_THRESHOLD
 from generators import registry
 
-EXIT_OK, EXIT_BAD_INPUT = 0, 2
+EXIT_OK, EXIT_BAD_INPUT = cli.EXIT_OK, cli.EXIT_BAD_INPUT
 # Loss points per class of a run that does not record them (the training default).
 DEFAULT_NUM_LOSS_POINTS = 500
 
@@ -53,15 +57,33 @@ def build_parser():
                         help="bop: write the pose estimates as bop_toolkit's results CSV; bop_toolkit reads "
                              "the name METHOD_DATASET-SPLIT.csv (e.g. epose_lmo-test.csv, no _ in METHOD)")
     parser.add_argument("--plot", default=None, help="write accuracy against threshold to this PNG file")
-    parser.add_argument("--max-images", type=int, default=None, help="evaluate only the first N images")
+    parser.add_argument("--max-images", type=cli.positive_int, default=None, help="evaluate only the first N images")
     parser.add_argument("--kitti-labels", default=None, metavar="DIR",
                         help="kitti: also write the detections as KITTI label files (one <id>.txt per image)")
-    return parser
+    return cli.share_options(parser)
+
+
+# Output flags: (destination, option, a file name proposed when a folder is given; None: a folder).
+OUTPUTS = (("report", "--report", "report.json"), ("plot", "--plot", "accuracy.png"),
+           ("submission", "--submission", "submission.json"), ("bop_csv", "--bop-csv", "epose_lmo-test.csv"),
+           ("validation_image_save_path", "--validation-image-save-path", None), ("kitti_labels", "--kitti-labels", None))
+
+
+def check_outputs(args) -> None:
+    """Raises ``epose.core.cli.InputError`` for an output flag that cannot be written."""
+    for dest, option, example in OUTPUTS:
+        path = getattr(args, dest)
+        if path is None:
+            continue
+        if example is None:
+            cli.check_output_folder(path, option)
+        else:
+            cli.check_output_file(path, option, example)
 
 
 def _parse(argv) -> argparse.Namespace:
     """The checked arguments, with the dataset's defaults filled in; raises ``BadInput``."""
-    args = build_parser().parse_args(argv)
+    args = cli.parse_args(build_parser(), argv)
     if args.dataset_type is None:
         raise BadInput(f"choose a dataset: {registry.DATASET_USAGE}")
     if not 0.0 <= args.score_threshold <= 1.0:
@@ -77,6 +99,7 @@ def _parse(argv) -> argparse.Namespace:
         raise BadInput(f"--submission writes a nuScenes detection submission; {args.dataset_type} has none")
     if args.bop_csv and not registry.dataset_entry(args.dataset_type).bop_results:
         raise BadInput(f"--bop-csv writes BOP results and needs the bop dataset, not {args.dataset_type}")
+    check_outputs(args)
     return args
 
 
@@ -113,12 +136,13 @@ def create_test_generator(args, run_config):
 
 def _load(args, generator, config_path, run_config):
     """The model of ``--weights`` for the generator's classes; raises ``BadInput`` if it does not fit."""
-    model, weights, _ = load_model(
-        args.weights, config_path, phi=args.phi if args.phi is not None else (None if run_config else 0),
-        num_classes=generator.num_classes(), scale_subnet=args.scale_subnet, norm=args.norm,
-        input_size=args.image_size, score_threshold=args.score_threshold,
-        translation_scale_norm=float(generator.get_translation_scale_norm()),
-    )
+    with cli.reading(f"--weights {args.weights}", "give a complete weights file (.h5) or a train.py run folder"):
+        model, weights, _ = load_model(
+            args.weights, config_path, phi=args.phi if args.phi is not None else (None if run_config else 0),
+            num_classes=generator.num_classes(), scale_subnet=args.scale_subnet, norm=args.norm,
+            input_size=args.image_size, score_threshold=args.score_threshold,
+            translation_scale_norm=float(generator.get_translation_scale_norm()),
+        )
     if model.config.image_size != generator.image_size:
         raise BadInput(f"the model's input is {model.config.image_size} px but the generator's "
                        f"{generator.image_size} px; pass --image-size {model.config.image_size}")
@@ -129,14 +153,15 @@ def _load(args, generator, config_path, run_config):
 
 def run(argv=None) -> dict:
     """Parses, builds the generator and the model, evaluates; returns the result dict."""
-    # The evaluation modules import TensorFlow; imported here so that -h answers without it.
+    args = _parse(argv)
+    # The evaluation modules import TensorFlow; imported after the checks so that -h and bad
+    # options answer without it.
     from eval.bop_results import predict_estimates, write_bop_csv
     from eval.evaluate import evaluate
     from eval.kitti import evaluate_generator, format_table
     from eval.nuscenes_submission import predict_submission, write_submission
     from eval.report import format_summary, write_report
 
-    args = _parse(argv)
     _, config_path = resolve_weights(args.weights)
     run_config = model_config(config_path)[1] if config_path is not None else None
     if run_config is not None and run_config.get("model") and args.scale_subnet is None:
@@ -168,9 +193,10 @@ def run(argv=None) -> dict:
 
 
 def main(argv=None) -> int:
-    try:
-        run(argv)
-    except BadInput as error:
-        print(f"evaluate.py: error: {error}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+    """Entry point of ``evaluate.py``; returns the exit code (0, 2 bad input, 130 on Ctrl-C)."""
+    return run_cli(_main, argv, prog="evaluate.py")
+
+
+def _main(argv) -> int:
+    run(argv)
     return EXIT_OK

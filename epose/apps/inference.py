@@ -37,10 +37,11 @@ import numpy as np
 from tqdm import tqdm
 
 from epose.apps.cameras import CameraSource, camera_source
+from epose.apps.cli_contract import run_cli
 from epose.apps.frames import iter_frames
 from epose.apps.predictor import add_model_arguments, load_predictor, predict_frame
 from epose.apps.runs import BadInput
-from epose.core import drawing, geometry
+from epose.core import cli, drawing, geometry
 from epose.core.files import write_atomically
 from epose.core.meshes import read_models_info
 from eval.bop_results import BopEstimate, write_bop_csv
@@ -252,8 +253,8 @@ def _image_record(name, image, K, scale, detections, class_names):
 
 
 def _predict_all(predictor, bar, camera, output_dir, class_names, cubes, score_threshold, write_images):
-    """(image records, names of unreadable frames) of the frames in ``bar``; stops cleanly on Ctrl-C."""
-    images, skipped = [], []
+    """(image records, names of unreadable frames, whether Ctrl-C stopped it) of the frames in ``bar``."""
+    images, skipped, interrupted = [], [], False
     try:
         for name, image in bar:
             if image is None:
@@ -268,11 +269,11 @@ def _predict_all(predictor, bar, camera, output_dir, class_names, cubes, score_t
             if write_images:
                 cv2.imwrite(os.fspath(output_dir / name), draw_detections(image, K, detections, cubes, class_names))
             bar.set_postfix(detections=len(detections.scores))
-    except KeyboardInterrupt:
-        print("Interrupted; writing what was predicted so far.", file=sys.stderr)
+    except KeyboardInterrupt:  # what was predicted so far is still written
+        interrupted = True
     finally:
         bar.close()
-    return images, skipped
+    return images, skipped, interrupted
 
 
 def run(predictor, frames, total, camera, output_dir, class_names, cubes, score_threshold=None,
@@ -286,21 +287,22 @@ def run(predictor, frames, total, camera, output_dir, class_names, cubes, score_
         score_threshold: float or None (the model's own). write_images: bool. progress: bool (tqdm bar).
         bop: BopOutput or None.
     Returns:
-        dict summary: images, skipped, skipped_files, detections, seconds, predictions (path),
-        bop_csv (path, with ``bop``).
+        dict summary: images, skipped, skipped_files, detections, seconds, interrupted (Ctrl-C
+        stopped it: the files hold the frames before), predictions (path), bop_csv (path, with ``bop``).
     """
     output_dir = pathlib.Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     bar = tqdm(frames, total=total, unit="img", disable=not progress, file=sys.stderr)
-    images, skipped = _predict_all(predictor, bar, camera, output_dir, class_names, cubes, score_threshold,
-                                   write_images)
+    images, skipped, interrupted = _predict_all(predictor, bar, camera, output_dir, class_names, cubes,
+                                                score_threshold, write_images)
     summary = {
         "images": len(images),
         "skipped": len(skipped),
         "skipped_files": skipped,
         "detections": sum(len(i["detections"]) for i in images),
         "seconds": round(time.perf_counter() - start, 3),
+        "interrupted": interrupted,
     }
     report = {"model": predictor.description, "score_threshold": score_threshold, "summary": summary,
               "images": images}
@@ -338,7 +340,7 @@ def parse_args(argv):
     parser.add_argument("--bop-scene-id", type=int, default=None,
                         help="--bop-csv: the scene id (default: the folder above rgb/ of --input)")
     parser.add_argument("--no-images", action="store_true", help="write only predictions.json")
-    parser.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
+    parser.add_argument("--max-frames", type=cli.positive_int, default=None, help="stop after this many frames")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-spin", action="store_true",
                         help="ONNX exports: ONNX Runtime's threads sleep between operators instead of spinning "
@@ -356,7 +358,8 @@ def _inputs(args):
     else:
         camera = camera_source(args.camera_matrix, args.camera_file, args.image_id)
     frames = iter_frames(args.input, args.max_frames)
-    predictor = load_predictor(args)
+    with cli.reading(f"--weights {args.weights}", "give a complete weights file, run folder or export"):
+        predictor = load_predictor(args)
     names = parse_class_names(args.class_names, predictor.num_classes) if args.class_names else {
         c: predictor.class_names.get(c, f"class_{c}") for c in range(predictor.num_classes)}
     object_ids = None if args.object_ids is None else [int(v) for v in args.object_ids.split(",")]
@@ -365,16 +368,22 @@ def _inputs(args):
 
 
 def main(argv=None):
-    """CLI entry; returns the exit code: 0, or 2 on bad input."""
+    """CLI entry; returns the exit code: 0, 2 on bad input, 130 on Ctrl-C (``epose.core.cli``)."""
+    return run_cli(_main, argv, prog="inference.py")
+
+
+def _main(argv):
     try:
         args = parse_args(argv)
     except SystemExit as error:
         return int(error.code or 0)
+    cli.check_output_folder(args.output, "--output")
+    if args.bop_csv is not None:
+        cli.check_output_file(args.bop_csv, "--bop-csv", "epose_lmo-test.csv")
     try:
         camera, (total, frames), predictor, names, cubes, bop = _inputs(args)
-    except (BadInput, FileNotFoundError, ValueError, KeyError) as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
+    except (ValueError, KeyError) as error:  # a malformed value in a flag or in a file it names
+        raise BadInput(str(error)) from error
     summary = run(predictor, frames, total, camera, args.output, names, cubes, args.score_threshold,
                   write_images=not args.no_images, progress=not args.no_progress, bop=bop)
     skipped = f": {', '.join(summary['skipped_files'])}" if summary["skipped"] else ""
@@ -382,4 +391,7 @@ def main(argv=None):
           f"skipped{skipped}; wrote {summary['predictions']} ({summary['seconds']:.1f} s)")
     if bop is not None:
         print(f"BOP results written to {summary['bop_csv']}")
+    if summary["interrupted"]:
+        raise cli.Interrupted(f"stopped; the predictions of the {summary['images']} images before are in "
+                              f"{summary['predictions']}")
     return 0

@@ -10,10 +10,14 @@ toolkit (``bop_toolkit_lib/dataset_params.py``) lists Linemod [3, 7, 10, 11]
 (bowl, cup, eggbox, glue) and Occlusion [10, 11]. ``SYMMETRIC_OBJECT_IDS``
 holds both conventions; ``symmetric_object_ids(dataset, convention)`` picks
 one, with ``"bop"`` as the default. (Linemod_preprocessed ships no data for
-the bowl 3 and the cup 7, so both conventions agree on its 13 objects.)
+the bowl 3 and the cup 7, so both conventions agree on its 13 objects.) A
+synthetic dataset's own names and symmetric flags (``own_objects``) win over
+these tables.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 
@@ -105,6 +109,41 @@ def object_name(object_id: int) -> str:
     return LINEMOD_OBJECTS.get(int(object_id), f"object_{int(object_id):02d}")
 
 
+# === A dataset's own objects ===
+
+# A synthetic dataset (``generators.synthetic``; the file is its ``spec.INFO_FILE``) describes
+# its objects at its root: ``objects: [{name, obj_id, symmetric, ...}]``. Its objects only fill
+# the slots of Linemod's ids (the lego brick in the driller's 8), so their own names and
+# symmetric flags win over the Linemod tables above.
+OWN_OBJECTS_FILE = "synthetic_info.yml"
+
+
+@dataclasses.dataclass(frozen=True)
+class ObjectFacts:
+    """What a dataset says about one of its objects: its name and whether it is symmetric (ADD-S)."""
+
+    name: str
+    symmetric: bool
+
+
+def own_objects(description, source="the dataset description") -> dict[int, ObjectFacts]:
+    """{object id: ObjectFacts} of a dataset's own description; {} when it lists no objects.
+
+    Args:
+        description: the parsed ``OWN_OBJECTS_FILE`` (a dict with ``objects``: a list of
+            ``{"name": str, "obj_id": int, "symmetric": bool, ...}``), or None.
+        source: what to name in errors (the file's path).
+    Raises:
+        ValueError: an entry without an ``obj_id`` and a ``name``.
+    """
+    facts = {}
+    for entry in (description or {}).get("objects") or ():
+        if not isinstance(entry, dict) or "obj_id" not in entry or not entry.get("name"):
+            raise ValueError(f"{source}: each entry of 'objects' needs an obj_id and a name, got {entry!r}.")
+        facts[int(entry["obj_id"])] = ObjectFacts(str(entry["name"]), bool(entry.get("symmetric", False)))
+    return facts
+
+
 # === KITTI (object benchmark): difficulty rules ===
 
 DIFFICULTIES = ("easy", "moderate", "hard")
@@ -183,7 +222,7 @@ DETECTION_ATTRIBUTES = (
 
 # The attribute a submission gives a detection when the model predicts none.
 # The devkit lists which attributes each class may have but names no default;
-# these are the common convention (mmdetection3d's nuScenes dataset). Barriers
+# these are the common convention (of nuScenes detectors). Barriers
 # and traffic cones have no attributes.
 DEFAULT_ATTRIBUTES = {
     "car": "vehicle.parked",

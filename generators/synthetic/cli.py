@@ -5,14 +5,16 @@
         [--overwrite]
 
 writes DIR in the Linemod_preprocessed layout, or with ``--layout bop`` in the BOP layout
-(see generators.synthetic.writer).
+(see generators.synthetic.writer). Exit codes as every script's (``epose.core.cli``): 0;
+2 for bad input, with one message; 130 on Ctrl-C (nothing is left at DIR, and the next run
+removes the temporary folder of a killed one).
 """
 
 import argparse
 import sys
 import time
 
-from epose.core import meshes
+from epose.core import cli, meshes
 from generators.synthetic.objects import select_objects, user_objects
 from generators.synthetic.spec import LAYOUTS, OBJECTS, SCENES, DatasetSpec, SyntheticDataError, camera_for
 from generators.synthetic.writer import generate_dataset
@@ -57,15 +59,17 @@ def print_progress(done: int, total: int) -> None:
 
 
 def main(argv=None) -> int:
-    """Renders a dataset; returns 0, or 2 on bad input (the message names it)."""
+    """Renders a dataset; returns 0, 2 on bad input (the message names it), 130 on Ctrl-C."""
+    return cli.run_command(_main, argv, prog="python -m generators.synthetic",
+                           input_errors=(SyntheticDataError, meshes.MeshError))
+
+
+def _main(argv) -> int:
     args = parse_args(argv)
-    try:
-        spec = spec_from_args(args)
-        start = time.perf_counter()
-        out = generate_dataset(args.out, spec, args.overwrite, None if args.quiet else print_progress)
-    except (SyntheticDataError, meshes.MeshError) as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
+    spec = spec_from_args(args)
+    cli.check_output_folder(args.out, "--out")
+    start = time.perf_counter()
+    out = generate_dataset(args.out, spec, args.overwrite, None if args.quiet else print_progress)
     seconds = time.perf_counter() - start
     total = spec.total_images
     print(f"wrote {out}: {total} images in {seconds:.1f} s ({total / seconds:.1f} images/s)")

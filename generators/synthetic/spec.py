@@ -51,13 +51,14 @@ class ObjectSpec:
 
 
 # The built-in objects: pybullet_data meshes in the slots of the 8 Occlusion objects, scaled to
-# about the diameters of the Linemod objects they stand for (ids 10 and 11 are symmetric, as
-# eggbox and glue are in Linemod).
+# about the diameters of the Linemod objects they stand for. Ids 10 and 11 are symmetric, as
+# eggbox and glue are in Linemod, and so is the lego brick (8): a 2x2 brick of one colour that a
+# quarter turn about its studs maps onto itself.
 OBJECTS = (
     ObjectSpec("teddy", 1, "teddy2_VHACD_CHs.obj", 102.0, False, (0.62, 0.42, 0.25, 1.0)),
     ObjectSpec("mug", 5, "objects/mug.obj", 200.0, False, (0.85, 0.2, 0.2, 1.0)),
     ObjectSpec("bunny", 6, "bunny.obj", 155.0, False, (0.9, 0.85, 0.8, 1.0)),
-    ObjectSpec("lego", 8, "lego/lego.obj", 250.0, False, (1.0, 0.85, 0.2, 1.0)),
+    ObjectSpec("lego", 8, "lego/lego.obj", 250.0, True, (1.0, 0.85, 0.2, 1.0)),
     ObjectSpec("duck", 9, "duck.obj", 109.0, False),
     ObjectSpec("torus", 10, "torus/torus_textured.obj", 165.0, True),
     ObjectSpec("soccerball", 11, "soccerball.obj", 176.0, True),

@@ -7,7 +7,7 @@ image, ``merged_masks/`` and ``valid_poses/<name>/<k>.txt``. Every image draws i
 from ``numpy.random.default_rng([seed, folder_id, image_id])``: same seed, same dataset.
 
 With ``spec.layout == "bop"`` the same images (same seed, same pictures and poses) are written
-in the BOP layout (bop_toolkit's ``docs/bop_datasets_format.md``): the ids of train.txt go to
+in the BOP layout (docs/formats/bop.md): the ids of train.txt go to
 ``train/SCENE/``, the others to ``test/SCENE/`` (SCENE = the object id, or 2 for the occlusion
 scene; image ids kept), each with ``rgb/IMID.png``, ``depth/IMID.png`` (mm, depth_scale 1),
 ``mask/IMID_GTID.png`` (the whole silhouette in the image), ``mask_visib/IMID_GTID.png`` (its
@@ -23,9 +23,13 @@ model axis whose bounding-box size differs most from the other two (the torus's 
 ball, whichever is longest).
 
 A run writes into ``DIR.tmp-XXXX`` and renames it to DIR at the end; the marker
-``DIR/synthetic_info.yml`` (the generation settings) is written last.
+``DIR/synthetic_info.yml`` (the generation settings) is written last. The temporary folder
+holds its writer's PID (``epose.core.locks.claim_folder``) and the mesh copies pybullet
+loads, so the next run removes what a killed run left (``remove_dead_writers``), and
+nothing of a run stays elsewhere.
 """
 
+import glob
 import json
 import pathlib
 import shutil
@@ -35,7 +39,7 @@ import cv2
 import numpy as np
 import yaml
 
-from epose.core import datasets, files, geometry, meshes
+from epose.core import datasets, files, geometry, locks, meshes
 from generators.synthetic import scene
 from generators.synthetic.objects import prepare_object
 from generators.synthetic.renderer import Renderer
@@ -79,13 +83,19 @@ def write_split(folder: pathlib.Path, ids, seed: int, folder_id: int, train_frac
         (folder / name).write_text("".join(f"{i:04d}\n" for i in chosen), encoding="utf-8")
 
 
-def write_models(root: pathlib.Path, objects) -> None:
-    """models/obj_NN.ply (mm) and models/models_info.yml."""
+def write_meshes(root: pathlib.Path, objects, id_digits: int) -> pathlib.Path:
+    """models/obj_<id>.ply (mm, the object's colour), the id with ``id_digits`` digits; returns models/."""
     models = root / "models"
     models.mkdir(parents=True, exist_ok=True)
     for obj in objects:
         colour = np.round(np.asarray(obj.spec.rgba[:3]) * 255).astype(np.uint8)
-        meshes.write_ply(models / f"obj_{obj.spec.obj_id:02d}.ply", obj.mesh, colour)
+        meshes.write_ply(models / f"obj_{obj.spec.obj_id:0{id_digits}d}.ply", obj.mesh, colour)
+    return models
+
+
+def write_models(root: pathlib.Path, objects) -> None:
+    """models/obj_NN.ply (mm) and models/models_info.yml."""
+    models = write_meshes(root, objects, 2)
     meshes.write_models_info(models / "models_info.yml", {obj.spec.obj_id: obj.info for obj in objects})
 
 
@@ -159,7 +169,7 @@ def write_valid_pose(folder, entry: dict, image_id: int, index: int) -> None:
 # === BOP layout ===
 
 BOP_SPLITS = ("train", "test")
-# bop_toolkit's enumerate_test_targets.py: a test target is an instance at least 10 % visible.
+# BOP's convention: a test target is an instance at least 10 % visible.
 BOP_TARGET_MIN_VISIBILITY = 0.1
 
 
@@ -304,11 +314,7 @@ def bop_model_info(obj) -> dict:
 
 def write_bop_models(root: pathlib.Path, objects) -> None:
     """models/obj_OBJID.ply (mm) and models/models_info.json."""
-    models = root / "models"
-    models.mkdir(parents=True, exist_ok=True)
-    for obj in objects:
-        colour = np.round(np.asarray(obj.spec.rgba[:3]) * 255).astype(np.uint8)
-        meshes.write_ply(models / f"obj_{obj.spec.obj_id:06d}.ply", obj.mesh, colour)
+    models = write_meshes(root, objects, 6)
     write_json(models / "models_info.json", {str(obj.spec.obj_id): bop_model_info(obj) for obj in objects})
 
 
@@ -331,6 +337,9 @@ def write_bop_dataset(root, renderer, objects, spec: DatasetSpec, progress) -> N
 
 
 # === Publishing ===
+
+# Inside the temporary folder: the mesh files written for pybullet (removed before publishing).
+MESH_SCRATCH = ".meshes"
 
 
 def is_complete(path) -> bool:
@@ -382,21 +391,26 @@ def generate_dataset(out, spec: DatasetSpec, overwrite: bool = False, progress=N
     out = pathlib.Path(out).expanduser().absolute()
     check_target(out, overwrite)
     out.parent.mkdir(parents=True, exist_ok=True)
+    locks.remove_dead_writers(out.parent.glob(f"{glob.escape(out.name)}.tmp-*"))
     tmp = pathlib.Path(tempfile.mkdtemp(prefix=f"{out.name}.tmp-", dir=out.parent))
     renderer = None
     try:
-        with tempfile.TemporaryDirectory(prefix="epose-meshes-") as work:
-            objects = [prepare_object(obj, pathlib.Path(work)) for obj in spec.objects]
-            renderer = Renderer(objects, spec.width, spec.height, spec.camera_K, spec.params)
-            counter = _Counter(spec.total_images, progress)
-            if spec.layout == "bop":
-                write_bop_dataset(tmp, renderer, objects, spec, counter)
-                write_bop_models(tmp, objects)
-            else:
-                writer = write_linemod_scene if spec.scene == "linemod" else write_occlusion_scene
-                writer(tmp, renderer, objects, spec, counter)
-                write_models(tmp, objects)  # models and marker last: a partial folder never looks complete
+        owner = locks.claim_folder(tmp)
+        work = tmp / MESH_SCRATCH
+        work.mkdir()
+        objects = [prepare_object(obj, work) for obj in spec.objects]
+        renderer = Renderer(objects, spec.width, spec.height, spec.camera_K, spec.params)
+        counter = _Counter(spec.total_images, progress)
+        if spec.layout == "bop":
+            write_bop_dataset(tmp, renderer, objects, spec, counter)
+            write_bop_models(tmp, objects)
+        else:
+            writer = write_linemod_scene if spec.scene == "linemod" else write_occlusion_scene
+            writer(tmp, renderer, objects, spec, counter)
+            write_models(tmp, objects)  # models and marker last: a partial folder never looks complete
+        shutil.rmtree(work)
         write_yaml(tmp / INFO_FILE, spec.describe())
+        owner.unlink()
         publish(tmp, out, overwrite)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

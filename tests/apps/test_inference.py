@@ -101,7 +101,12 @@ def test_camera_file_and_flag_agree(flag_run, run_folder, images, tmp_path):
                            "--camera-file", str(info), "--output", str(out), "--no-progress", "--no-images"])
     assert code == 0
     by_flag, by_file = _predictions(flag_run[0]), _predictions(out)
-    assert by_file["images"] == by_flag["images"]
+
+    def untimed(records):  # each record carries its own prediction time
+        return [{key: value for key, value in record.items() if key != "seconds"} for record in records]
+
+    assert untimed(by_file["images"]) == untimed(by_flag["images"])
+    assert all(record["seconds"] > 0 for record in by_file["images"])
     assert not list(out.glob("*.png"))
 
 

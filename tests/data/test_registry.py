@@ -22,7 +22,7 @@ EXPECTED_DEFAULTS = {
 }
 EXPECTED_OPTIONS = {
     "linemod": {"-h", "--help", "--object-id"},
-    "occlusion": {"-h", "--help"},
+    "occlusion": {"-h", "--help", "--object-ids"},
     "nuscenes": {"-h", "--help", "--version", "--train-split", "--val-split", "--cameras", "--classes",
                  "--min-visibility", "--box-visibility"},
     "kitti": {"-h", "--help", "--train-split", "--val-split", "--classes"},
@@ -59,7 +59,8 @@ def test_each_subcommand_has_the_flags_and_defaults_of_train_py():
         "dataset_type": "nuscenes", "nuscenes_path": "/data", **EXPECTED_DEFAULTS["nuscenes"]}
     assert vars(parser.parse_args(["kitti", "/k"])) == {
         "dataset_type": "kitti", "kitti_path": "/k", **EXPECTED_DEFAULTS["kitti"]}
-    assert vars(parser.parse_args(["occlusion", "/o"])) == {"dataset_type": "occlusion", "occlusion_path": "/o"}
+    assert vars(parser.parse_args(["occlusion", "/o"])) == {"dataset_type": "occlusion", "occlusion_path": "/o",
+                                                            "object_ids": None}
     args = parser.parse_args(["linemod", "/l", "--object-id", "3"])
     assert (args.linemod_path, args.object_id) == ("/l", 3)
     args = parser.parse_args(["nuscenes", "/n", "--cameras", "CAM_FRONT", "CAM_BACK", "--min-visibility", "3"])

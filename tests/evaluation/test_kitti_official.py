@@ -349,7 +349,7 @@ def generated_set(seed=7, images=150):
     return ground_truth, detections
 
 
-# generated_set() written with write_label_folder and scored by the official evaluate_object.cpp
+# generated_set() written with write_label_folder and scored by the official devkit's evaluation
 # (41 points, standard overlaps; built with g++ and Boost, run with the folders in its layout), its
 # stats files averaged over positions 0, 4, ..., 40 (AP11) and 1..40 (AP40). Per (class, metric):
 # AP11 easy, moderate, hard, then AP40 easy, moderate, hard, percent. Car has 28 / 111 / 146

@@ -6,7 +6,8 @@ ePose's (``--scale-subnet``, ``--norm``, ``--scale-activation``,
 ``--loss-points``, ``--one-class``, ``--symmetric-loss``), then what the
 original lacked (``--image-size``, ``--resume``, ``--strategy``,
 ``--mixed-precision``, ``--seed``). The datasets and their arguments come
-from ``generators.registry``.
+from ``generators.registry``; the options are accepted before and after the
+dataset subcommand (``epose.core.cli.share_options``).
 """
 
 from __future__ import annotations
@@ -20,10 +21,13 @@ import time
 from efficientpose.losses import DEFAULT_LOSS_WEIGHTS
 from efficientpose.model import ORIGINAL_LEARNING_RATE
 from epose.apps.runs import BadInput
-from epose.apps.training.distribute import STRATEGIES
+from epose.apps.training.distribute import MIXED_PRECISION_CHOICES, STRATEGIES, explicit_mixed_precision
 from epose.apps.training.network import IMAGENET_NOTOP_SHA256
 from epose.apps.training.recipe import apply_recipe, given_options
 from epose.apps.training.resume import resumed_arguments
+from epose.core.cli import InputError, check_output_folder, positive_int, share_options
+from epose.core.cli import parse_args as parse_shared_options
+from epose.core.config import ROTATION_PARAMETERS
 from epose.core.outputs import INFERENCE_SCORE_THRESHOLD
 from generators.registry import (DATASET_USAGE, DATASETS, DatasetError, add_dataset_subcommands, check_dataset_path,
                                  dataset_entry)
@@ -36,16 +40,6 @@ LR_SCHEDULES = ("plateau", "cosine")
 
 
 # === Value types ===
-
-
-def _positive_int(text):
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
-    return value
 
 
 def _image_size(text):
@@ -77,14 +71,14 @@ def _original_options(parser):
                                           "(EfficientPose, ePose, EfficientDet or this project's)")
     parser.add_argument("--freeze-backbone", action="store_true", help="do not train the backbone layers")
     parser.add_argument("--no-freeze-bn", action="store_true", help="train the BatchNormalization layers")
-    parser.add_argument("--batch-size", type=_positive_int, default=1, help="images per batch (default 1)")
+    parser.add_argument("--batch-size", type=positive_int, default=1, help="images per batch (default 1)")
     parser.add_argument("--lr", type=_positive_float, default=ORIGINAL_LEARNING_RATE,
                         help=f"Adam learning rate (default {ORIGINAL_LEARNING_RATE:g})")
     parser.add_argument("--no-color-augmentation", action="store_true", help="no colour augmentation")
     parser.add_argument("--no-6dof-augmentation", action="store_true", help="no 6DoF augmentation")
     parser.add_argument("--phi", type=int, default=0, choices=range(7), help="scaling coefficient 0..6 (default 0)")
-    parser.add_argument("--epochs", type=_positive_int, default=ORIGINAL_EPOCHS, help="epochs (default 500)")
-    parser.add_argument("--steps", type=_positive_int, default=None,
+    parser.add_argument("--epochs", type=positive_int, default=ORIGINAL_EPOCHS, help="epochs (default 500)")
+    parser.add_argument("--steps", type=positive_int, default=None,
                         help=f"steps per epoch (default {ORIGINAL_STEPS}; one pass over the data for the "
                              "built-in synthetic dataset)")
     parser.add_argument("--snapshot-path", default=os.path.join("checkpoints", stamp),
@@ -103,7 +97,7 @@ def _original_options(parser):
     parser.add_argument("--workers", type=int, default=4,
                         help="data loading workers (default 4; 0: in the main thread)")
     parser.add_argument("--multiprocessing", action="store_true", help="workers are processes, not threads")
-    parser.add_argument("--max-queue-size", type=_positive_int, default=10, help="batches queued by the workers")
+    parser.add_argument("--max-queue-size", type=positive_int, default=10, help="batches queued by the workers")
 
 
 def _epose_options(parser):
@@ -113,10 +107,16 @@ def _epose_options(parser):
     parser.add_argument("--scale-activation", choices=("linear", "exp_offset"), default="linear",
                         help="scale = raw (ePose) or exp(raw) + offset (bounded below)")
     parser.add_argument("--scale-offset", type=float, default=0.2, help="offset of exp_offset (default 0.2)")
+    parser.add_argument("--rotation", choices=tuple(ROTATION_PARAMETERS), default="axis_angle",
+                        help="form of the rotation head: axis_angle (original) or 6d (two matrix columns, "
+                             "continuous; outputs and exports stay axis-angle)")
     parser.add_argument("--loss-points", choices=("mesh", "cube"), default=None,
                         help="loss points: mesh samples (original; the default for Linemod and Occlusion) "
                              "or the 8 cube corners (ePose; the default with --one-class, nuScenes and KITTI)")
-    parser.add_argument("--num-loss-points", type=_positive_int, default=500,
+    parser.add_argument("--loss-model-from", type=int, default=None, metavar="OBJECT_ID",
+                        help="take the loss points (cube or mesh) of this object of the dataset instead of "
+                             "each class's own (ePose's swapped-model experiment); Linemod and Occlusion")
+    parser.add_argument("--num-loss-points", type=positive_int, default=500,
                         help="mesh points of the loss with --loss-points mesh (default 500)")
     parser.add_argument("--one-class", action="store_true", help="occlusion: all objects one class (ePose)")
     parser.add_argument("--symmetric-loss", choices=("add_s", "add_s_volume"), default="add_s",
@@ -131,8 +131,9 @@ def _run_options(parser):
                         help="continue the run in folder RUN (holding config.json) at its next epoch")
     parser.add_argument("--strategy", choices=STRATEGIES, default="none",
                         help="tf.distribute strategy: several GPUs (mirrored) or hosts (multi_worker, TF_CONFIG)")
-    parser.add_argument("--mixed-precision", action="store_true",
-                        help="mixed precision (mixed_float16; for GPUs)")
+    parser.add_argument("--mixed-precision", nargs="?", const="auto", default=None, choices=MIXED_PRECISION_CHOICES,
+                        help="mixed precision: bf16 (mixed_bfloat16, CPUs with AMX / AVX512-BF16), fp16 "
+                             "(mixed_float16, GPUs); bare: fp16 on a GPU, bf16 on a CPU that has it, else fp16")
     parser.add_argument("--seed", type=int, default=None, help="seed of weights, data order and augmentation")
     parser.add_argument("--lr-schedule", choices=LR_SCHEDULES, default="plateau",
                         help="plateau: --lr lowered when the evaluation stalls (original); cosine: linear "
@@ -143,6 +144,9 @@ def _run_options(parser):
                         help=f"weight of the transformation (pose) loss (default {ORIGINAL_TRANSFORMATION_WEIGHT:g}, "
                              "the original's; classification and box losses weigh 1)")
     parser.add_argument("--run-eagerly", action="store_true", help="no tf.function (debugging; slow per step)")
+    parser.add_argument("--log-every", type=positive_int, default=None, metavar="N",
+                        help="steps between progress lines when the output is not a terminal (a log file, a "
+                             "pipe; default: a quarter of an epoch)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -153,7 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
     _original_options(parser)
     _epose_options(parser)
     _run_options(parser)
-    return parser
+    return share_options(parser)
 
 
 # === Parsing and checks ===
@@ -166,8 +170,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     used, except those of ``resume.RESUME_OVERRIDES`` given on the command line.
     """
     parser = build_parser()
-    argv = list(sys.argv[1:] if argv is None else argv)
-    args = parser.parse_args(argv)
+    argv = explicit_mixed_precision(list(sys.argv[1:] if argv is None else argv))
+    args = parse_shared_options(parser, argv)
     args.recipe = {}
     try:
         if args.resume is not None:
@@ -179,14 +183,18 @@ def parse_args(argv=None) -> argparse.Namespace:
             raise BadInput(f"choose a dataset: {DATASET_USAGE} (or --resume RUN)")
         validate_args(args)
         if args.resume is None and dataset_entry(args.dataset_type).dataset_path(args) is None:
-            args.recipe = apply_recipe(args, given_options(parser, argv))
-    except (BadInput, DatasetError) as error:
+            given = given_options(parser, argv) | ({"object_id"} if getattr(args, "object_id", None) else set())
+            args.recipe = apply_recipe(args, given)
+    except (BadInput, DatasetError, InputError) as error:
         parser.error(str(error))
     return args
 
 
 def validate_args(args) -> None:
-    """Checks what can be checked without TensorFlow, fills dataset-dependent defaults; raises ``BadInput``."""
+    """Checks what can be checked without TensorFlow, fills dataset-dependent defaults.
+
+    Raises ``BadInput``, or ``epose.core.cli.InputError`` for an output folder that cannot be written.
+    """
     entry = dataset_entry(args.dataset_type)
     if args.loss_points is None:
         args.loss_points = entry.default_loss_points(args)
@@ -212,6 +220,12 @@ def validate_args(args) -> None:
     if not entry.has_meshes and args.loss_points != "cube":
         raise BadInput(f"{entry.name} has no meshes: use --loss-points cube")
     check_dataset_path(args)
+    if args.resume is None:
+        check_output_folder(args.snapshot_path, "--snapshot-path")
+    for option, folder in (("--validation-image-save-path", args.validation_image_save_path),
+                           ("--tensorboard-dir", args.tensorboard_dir)):
+        if folder:
+            check_output_folder(folder, option)
     if args.weights not in (None, "imagenet") and not os.path.isfile(args.weights):
         raise BadInput(f"--weights {args.weights!r}: no such file (give an .h5 weights file or 'imagenet')")
     if args.weights == "imagenet" and args.phi not in IMAGENET_NOTOP_SHA256:

@@ -24,9 +24,9 @@ BUILT_IN_RECIPE = {
     # The continuous 6D rotation form: axis-angle jumps at pi, which a network
     # trained from random weights has to straddle for half of the rotations.
     "rotation": "6d",
-    # The bunny: the built-in object in the driller's slot (8), a 2x2 lego brick,
-    # looks the same after a quarter turn about its studs, so no rotation can meet
-    # ADD on it; `--object-id 8` still trains it.
+    # The bunny, an asymmetric shape: the built-in object in the driller's slot (8),
+    # a 2x2 lego brick, looks the same after a quarter turn about its studs, so its
+    # pose is defined only up to that turn (it is scored with ADD-S).
     "object_id": 6,
 }
 # Options of the dataset subcommand (not of the top-level parser): left out of recipe_flags.
