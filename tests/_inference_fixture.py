@@ -48,3 +48,19 @@ def write_images(folder, sizes=((120, 160), (200, 100), (96, 96)), seed=1):
         cv2.imwrite(str(path), image)
         paths.append(path)
     return paths
+
+
+def check_inference_on(weights, tmp_path):
+    """Runs ``inference.py`` on one written image with ``weights`` (a model or an export) and
+    checks that predictions.json holds that image with detections that carry a scale."""
+    import json
+
+    import inference
+
+    write_images(tmp_path / "images", sizes=((120, 160),))
+    out = tmp_path / "out"
+    assert inference.main(["--weights", str(weights), "--input", str(tmp_path / "images"), "--camera-matrix",
+                           f"{FX},{FY},{CX},{CY}", "--output", str(out), "--no-progress"]) == 0
+    report = json.loads((out / "predictions.json").read_text())
+    assert report["summary"]["images"] == 1 and report["images"][0]["detections"]
+    assert "scale" in report["images"][0]["detections"][0]

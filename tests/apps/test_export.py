@@ -2,7 +2,6 @@
 numpy NMS; atomic re-export."""
 
 import importlib.util
-import json
 
 import numpy as np
 import pytest
@@ -10,7 +9,7 @@ import pytest
 from epose.apps import detection_filter, export, export_graph, export_writers
 from epose.apps.runtime import ExportedModel
 from epose.core.outputs import PREDICTION_OUTPUTS
-from tests._inference_fixture import CX, CY, FX, FY, NUM_CLASSES, SIZE, camera_matrix, tiny_inputs, tiny_model, write_images
+from tests._inference_fixture import NUM_CLASSES, SIZE, check_inference_on, tiny_inputs, tiny_model
 
 ONNX_MISSING = [m for m in ("onnx", "onnxruntime", "tf2onnx") if importlib.util.find_spec(m) is None]
 needs_onnx = pytest.mark.skipif(bool(ONNX_MISSING), reason=f"not installed: {ONNX_MISSING} (pip install -e .[export])")
@@ -115,8 +114,6 @@ def _re_export_fails_then_succeeds(model, inputs, path, reference, monkeypatch):
 @needs_onnx
 @pytest.mark.slow
 def test_onnx_parity_and_inference_cli(model, inputs, tmp_path):
-    import inference
-
     import onnx
 
     path = export.export_model(model, "onnx", tmp_path / "model.onnx")
@@ -131,13 +128,7 @@ def test_onnx_parity_and_inference_cli(model, inputs, tmp_path):
     single = loaded.predict(inputs[0][:1], inputs[1][:1])
     assert_parity(single, {k: v[:1] for k, v in reference.items()})
     # inference.py runs the export like the Keras model.
-    write_images(tmp_path / "images", sizes=((120, 160),))
-    out = tmp_path / "out"
-    assert inference.main(["--weights", str(path), "--input", str(tmp_path / "images"), "--camera-matrix",
-                           f"{FX},{FY},{CX},{CY}", "--output", str(out), "--no-progress"]) == 0
-    report = json.loads((out / "predictions.json").read_text())
-    assert report["summary"]["images"] == 1 and report["images"][0]["detections"]
-    assert "scale" in report["images"][0]["detections"][0]
+    check_inference_on(path, tmp_path)
 
 
 @pytest.mark.slow

@@ -1,8 +1,6 @@
 """OpenVINO exports (epose.apps.export_openvino): f32 parity with Keras at input 128, the bf16 check, int8 on a
 few calibration images, ExportedModel and inference.py on the IR, atomic replacement, calibration inputs and bad flags."""
 
-import json
-
 import cv2
 import numpy as np
 import pytest
@@ -11,7 +9,7 @@ import yaml
 from epose.apps import calibration, export, export_openvino
 from epose.apps.runtime import ExportedModel
 from epose.core.preprocessing import camera_parameters, preprocess_image
-from tests._inference_fixture import CX, CY, FX, FY, NUM_CLASSES, SIZE, tiny_inputs, tiny_model, write_images
+from tests._inference_fixture import NUM_CLASSES, SIZE, check_inference_on, tiny_inputs, tiny_model, write_images
 
 ov = pytest.importorskip("openvino")
 
@@ -152,15 +150,7 @@ def test_f32_parity_metadata_and_dynamic_batch(model, inputs, f32_export):
 
 @pytest.mark.slow
 def test_inference_cli_on_the_ir(f32_export, tmp_path):
-    import inference
-
-    write_images(tmp_path / "images", sizes=((120, 160),))
-    out = tmp_path / "out"
-    assert inference.main(["--weights", str(f32_export), "--input", str(tmp_path / "images"), "--camera-matrix",
-                           f"{FX},{FY},{CX},{CY}", "--output", str(out), "--no-progress"]) == 0
-    report = json.loads((out / "predictions.json").read_text())
-    assert report["summary"]["images"] == 1 and report["images"][0]["detections"]
-    assert "scale" in report["images"][0]["detections"][0]
+    check_inference_on(f32_export, tmp_path)
 
 
 @pytest.mark.slow
