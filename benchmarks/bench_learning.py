@@ -127,9 +127,11 @@ def with_partner_model(data: pathlib.Path, parent: pathlib.Path) -> pathlib.Path
     return view
 
 
-def _finite(value):
-    """A float, or None for a missing or undefined (NaN) figure."""
-    return None if value is None or not math.isfinite(float(value)) else round(float(value), 3)
+def _finite(value, digits=None):
+    """A float (rounded to ``digits`` if given), or None for a missing or undefined (NaN) figure."""
+    if value is None or not math.isfinite(float(value)):
+        return None
+    return float(value) if digits is None else round(float(value), digits)
 
 
 class Clock(keras.callbacks.Callback):
@@ -154,7 +156,7 @@ class Clock(keras.callbacks.Callback):
     def on_epoch_end(self, epoch, logs=None):
         if logs and "ADD(-S)" in logs:
             self.curve.append([self.steps, float(logs["ADD(-S)"]), round(self.train_s / 60.0, 2),
-                               _finite(logs.get("mean_rotation_error")), _finite(logs.get("mean_translation_error"))])
+                               _finite(logs.get("mean_rotation_error"), 3), _finite(logs.get("mean_translation_error"), 3)])
         self.last_logs = dict(logs or {})
 
 
@@ -189,8 +191,7 @@ def training_images(data: pathlib.Path, variant: dict) -> int:
 
 def _figures(logs, clock, minutes) -> dict:
     def value(key):
-        number = logs.get(key)
-        return None if number is None or not math.isfinite(float(number)) else float(number)
+        return _finite(logs.get(key))
 
     return {"ADD(-S)": value("ADD(-S)"), "ADD": value("ADD"), "ADD-S": value("ADD-S"), "mAP": value("mAP"),
             "translation_error_mm": value("mean_translation_error"),

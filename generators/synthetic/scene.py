@@ -50,8 +50,7 @@ def sample_upright_rotation(rng: np.random.Generator, params: SceneParams) -> np
     x_axis = np.cross(y_axis, z_axis)
     camera_to_model = np.stack([x_axis, y_axis, z_axis], axis=1)
     roll = np.radians(rng.uniform(-params.roll_deg, params.roll_deg))
-    c, s = np.cos(roll), np.sin(roll)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ camera_to_model.T
+    return geometry.axis_angle_to_matrix([0.0, 0.0, roll]) @ camera_to_model.T
 
 
 def target_rotation(rng: np.random.Generator, params: SceneParams) -> np.ndarray:

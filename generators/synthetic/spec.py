@@ -128,8 +128,8 @@ class DatasetSpec:
     def describe(self) -> dict:
         """The settings as plain data (written to synthetic_info.yml).
 
-        ``layout`` appears only for the BOP layout, so that a Linemod-layout dataset made
-        before the option existed still matches its settings.
+        ``layout`` appears only for the BOP layout: the Linemod layout is the default, and a
+        dataset's description names only what sets it apart.
         """
         described = {
             "format_version": FORMAT_VERSION,

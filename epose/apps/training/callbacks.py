@@ -244,11 +244,10 @@ class Progress(keras.callbacks.Callback):
             self._timed_steps += 1
         if step >= self.steps or self.step_seconds() is None:
             return  # the epoch's line follows, or no step has been timed yet
+        if not self.interactive and step % self.every:
+            return  # off a terminal only every N-th step has a line
         text = f"Epoch {self._epoch + 1}/{self.epochs} step {step}/{self.steps}  {self._status(step, logs)}"
-        if self.interactive:
-            self._line(text, final=False)
-        elif step % self.every == 0:
-            self._line(text)
+        self._line(text, final=not self.interactive)
 
     def on_epoch_end(self, epoch, logs=None):
         now = self.clock()
