@@ -412,11 +412,9 @@ class BopGenerator(Generator):
             raise OSError(f"Image {self.image_key(image_index)} of {self.split_path} has no readable depth file.")
         return depth.astype(np.float32) * np.float32(image.depth_scale)
 
-    def load_mask_group(self, group):
+    def reads_masks(self):
         # Only the 6DoF augmentation reads masks; without it, skip reading one file per instance.
-        if not self.use_6dof_augmentation:
-            return [None] * len(group)
-        return super().load_mask_group(group)
+        return self.use_6dof_augmentation
 
     def load_mask(self, image_index):
         """(H, W) mask whose value k + 1 marks the visible pixels of the image's k-th annotated instance.

@@ -213,6 +213,9 @@ class Generator:
         # === Order ===
         self._epoch = 0
         self._order = self.epoch_order(0)
+        # Images (index -> why) that could not be read when a batch needed them; each is
+        # replaced in its batches by the next readable image (load_readable_group).
+        self.unreadable = {}
 
     # === Class tables ===
     def _build_class_tables(self):
@@ -350,8 +353,7 @@ class Generator:
             annotations_group)`` (annotations in network-input pixels).
         """
         rng = rng if rng is not None else np.random.default_rng()
-        image_group = self.load_image_group(group)
-        mask_group = self.load_mask_group(group)
+        image_group, mask_group, group = self.load_readable_group(group)
         annotations_group = self.load_annotations_group(group)
         camera_matrix_group = self.load_camera_matrix_group(group)
         image_group, annotations_group = self.filter_annotations(image_group, annotations_group, group)
@@ -368,8 +370,50 @@ class Generator:
     def load_image_group(self, group):
         return [self.load_image(i) for i in group]
 
+    def load_readable_group(self, group):
+        """Images and masks of ``group``, each unreadable one replaced by the next readable image.
+
+        A file that cannot be read (``OSError`` from ``load_image`` or
+        ``load_mask``: damaged, truncated, removed since the generator was
+        built) is skipped with one warning, recorded in ``self.unreadable``
+        and never tried again, so a damaged file costs one image, not the
+        run. Raises ``OSError`` only when no image of the split can be read.
+
+        Returns:
+            (images, masks, group): lists of the images and masks, and the
+            indices actually used (``group`` with the replacements).
+        """
+        images, masks, used = [], [], []
+        size = self.size()
+        for index in group:
+            for step in range(size):
+                candidate = (int(index) + step) % size
+                if candidate in self.unreadable:
+                    continue
+                try:
+                    image = self.load_image(candidate)
+                    mask = self.load_mask(candidate) if self.reads_masks() else None
+                except OSError as error:
+                    self.unreadable[candidate] = str(error)
+                    warnings.warn(f"{type(self).__name__}: skipped image {candidate}: {error} "
+                                  f"({len(self.unreadable)} of {size} images skipped so far; the next readable "
+                                  "image takes its place in its batches).", stacklevel=2)
+                    continue
+                break
+            else:
+                raise OSError(f"{type(self).__name__}: none of the {size} images can be read "
+                              f"(e.g. {next(iter(self.unreadable.values()))}).")
+            images.append(image)
+            masks.append(mask)
+            used.append(candidate)
+        return images, masks, used
+
     def load_mask_group(self, group):
-        return [self.load_mask(i) for i in group]
+        return [self.load_mask(i) if self.reads_masks() else None for i in group]
+
+    def reads_masks(self):
+        """Whether a batch needs the masks (``load_mask``); a subclass may skip them (None)."""
+        return True
 
     def load_camera_matrix_group(self, group):
         return [self.load_camera_matrix(i) for i in group]

@@ -25,9 +25,12 @@ only those hooks.
 
 Bad input: a missing folder or file raises ``FileNotFoundError`` naming it;
 an object id the dataset lacks raises ``ValueError`` listing those it has;
-an image without rgb / mask file, gt.yml or info.yml entry, or with an empty
-mask for its object is skipped with one warning per reason, and counted in
-``self.skipped`` (reason -> list of image ids).
+an image without rgb / mask file, gt.yml or info.yml entry, with an empty
+mask for its object, or with a pose or camera that is not finite or not a
+rotation (``pose_problem``) is skipped with one warning per reason, and
+counted in ``self.skipped`` (reason -> list of image ids). An image file
+that turns out unreadable during training is skipped then
+(``Generator.load_readable_group``).
 """
 
 from __future__ import annotations
@@ -80,6 +83,32 @@ def read_mask(path):
     if mask.ndim == 3:
         mask = mask[..., :3].max(axis=2)
     return np.ascontiguousarray(mask.astype(np.uint8))
+
+
+# How far cam_R_m2c may be from a rotation (|R R^T - I|, |det R - 1|): gt.yml holds 8 digits.
+ROTATION_TOLERANCE = 1e-3
+
+
+def pose_problem(camera_matrix, rotations, translations):
+    """Why an image's camera or poses cannot be trained on or scored, or None when they can.
+
+    Args:
+        camera_matrix: (3, 3) intrinsics, pixels.
+        rotations: (N, 3, 3) cam_R_m2c.
+        translations: (N, 3) cam_t_m2c, mm.
+    Returns:
+        str (the reason, as counted in ``skipped``) or None.
+    """
+    if not np.all(np.isfinite(camera_matrix)) or camera_matrix[0, 0] <= 0 or camera_matrix[1, 1] <= 0:
+        return "cam_K not finite or without positive focal lengths in info.yml"
+    if not (np.all(np.isfinite(rotations)) and np.all(np.isfinite(translations))):
+        return "NaN or infinite cam_R_m2c / cam_t_m2c in gt.yml"
+    identity = np.einsum("nij,nkj->nik", rotations, rotations) - np.eye(3)
+    if np.any(np.abs(identity) > ROTATION_TOLERANCE) or np.any(np.abs(np.linalg.det(rotations) - 1.0) > ROTATION_TOLERANCE):
+        return "cam_R_m2c is not a rotation matrix in gt.yml"
+    if np.any(translations[:, 2] <= 0):
+        return "cam_t_m2c with the object behind the camera (z <= 0) in gt.yml"
+    return None
 
 
 def read_own_objects(dataset_path):
@@ -247,6 +276,9 @@ class LinemodFormatGenerator(Generator):
             translations = np.asarray([e["cam_t_m2c"] for e in keep], dtype=np.float64).reshape(-1, 3)
         except (KeyError, ValueError, TypeError):
             return self._skip("malformed gt.yml / info.yml entry", image_id)
+        problem = pose_problem(camera_matrix, rotations, translations)
+        if problem:
+            return self._skip(problem, image_id)
         return Example(
             image_id=image_id,
             image_path=image_path,

@@ -21,6 +21,7 @@ import numpy as np
 from epose.apps import export_openvino
 from epose.apps.detection_filter import DEFAULT_FILTER, filter_batch
 from epose.apps.export_format import DEFAULT_NMS, METADATA_KEY, detect_format, metadata_file
+from epose.core.cli import InputError
 from epose.core.config import ModelConfig
 from epose.core.outputs import PREDICTION_OUTPUTS
 
@@ -137,6 +138,10 @@ def _tflite_runner(path, num_threads):
     return run, size, interpreter
 
 
+class LowerThresholdError(InputError):
+    """A score threshold below the one an export with in-graph NMS has applied already."""
+
+
 class ExportedModel:
     """Runs an exported model (SavedModel, ONNX, TFLite, OpenVINO) like EfficientPoseModel.predict_detections.
 
@@ -144,7 +149,9 @@ class ExportedModel:
         path: SavedModel folder, ``.onnx`` or ``.tflite`` file, or OpenVINO ``.xml``.
         score_threshold: float or None. With numpy NMS, the threshold to use instead
             of the exported model's; with in-graph NMS it can only raise the
-            threshold (lower-scored detections are masked with -1).
+            threshold (lower-scored detections are masked with -1), and a
+            threshold below the graph's raises ``LowerThresholdError``: the
+            graph has already dropped those detections.
         providers: ONNX Runtime execution providers (default CPU).
         num_threads: int or None. Threads of ONNX Runtime / TFLite / OpenVINO.
         spin: bool. Let ONNX Runtime's threads spin between operators, its own
@@ -167,6 +174,14 @@ class ExportedModel:
         self.precision = self.metadata.get("precision", "f32")
         self.filter_config = {**DEFAULT_FILTER, **self.metadata.get("filter", {})}
         self.score_threshold = score_threshold
+        exported = self.filter_config.get("score_threshold")
+        if score_threshold is not None and self.nms != "numpy" and exported is not None and \
+                float(score_threshold) < float(exported):
+            raise LowerThresholdError(
+                f"{self.path} filters its detections in the graph at score {float(exported):g}; a lower score "
+                f"threshold ({float(score_threshold):g}) cannot bring back what the graph dropped. Export again "
+                f"with --score-threshold {float(score_threshold):g}, or with --nms numpy (the threshold is then "
+                "chosen at inference), or give a threshold of at least {:g}.".format(float(exported)))
         if score_threshold is not None and self.nms == "numpy":
             self.filter_config["score_threshold"] = float(score_threshold)
         if self.format == "savedmodel":

@@ -9,6 +9,24 @@ import shutil
 import tempfile
 
 
+def _umask() -> int:
+    """The process's file-creation mask.
+
+    Read from /proc where Linux shows it; elsewhere by setting it and putting it back, which
+    for that instant would apply to files other threads create.
+    """
+    try:
+        with open("/proc/self/status", encoding="ascii") as status:
+            for line in status:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except OSError:
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def write_atomically(path, data) -> pathlib.Path:
     """Writes ``data`` to ``path`` through a temporary file in the same folder, then renames it.
 
@@ -26,6 +44,8 @@ def write_atomically(path, data) -> pathlib.Path:
     try:
         with os.fdopen(handle, "wb") as stream:
             stream.write(payload)
+        # mkstemp makes the file private (0600); the written file gets the mode any new file gets.
+        os.chmod(temporary, 0o666 & ~_umask())
         os.replace(temporary, path)
     except BaseException:
         if os.path.exists(temporary):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from epose.apps import detection_filter, export, export_graph, export_writers
-from epose.apps.runtime import ExportedModel
+from epose.apps.runtime import ExportedModel, LowerThresholdError
 from epose.core.outputs import PREDICTION_OUTPUTS
 from tests._inference_fixture import NUM_CLASSES, SIZE, check_inference_on, tiny_inputs, tiny_model
 
@@ -90,6 +90,9 @@ def test_savedmodel_parity_through_the_cli(model, inputs, tmp_path, monkeypatch)
     kept = higher["scores"] > 0
     assert kept.sum() == (reference["scores"] > 0.6).sum() > 0
     assert np.all(higher["scores"][kept] > 0.6) and np.all(higher["boxes"][~kept] == -1)
+    # A lower one cannot bring back what the graph dropped: refused, with the ways out.
+    with pytest.raises(LowerThresholdError, match=r"filters its detections in the graph at score 0.3.*--nms numpy"):
+        ExportedModel(path, score_threshold=0.1)
     _re_export_fails_then_succeeds(model, inputs, path, reference, monkeypatch)
 
 

@@ -15,6 +15,16 @@ def test_writes_text_and_bytes_and_creates_the_folder(tmp_path):
     assert os.listdir(path.parent) == ["a.json"]
 
 
+def test_the_written_file_has_the_mode_of_any_new_file(tmp_path):
+    old = os.umask(0o027)
+    try:
+        path = files.write_atomically(tmp_path / "state.json", "{}")
+        (tmp_path / "plain.json").write_text("{}")
+    finally:
+        os.umask(old)
+    assert path.stat().st_mode & 0o777 == (tmp_path / "plain.json").stat().st_mode & 0o777 == 0o640
+
+
 def test_a_failed_write_keeps_the_old_file_and_leaves_no_temporary(tmp_path, monkeypatch):
     path = tmp_path / "report.json"
     path.write_text("good")

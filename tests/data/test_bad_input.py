@@ -103,3 +103,46 @@ def test_bad_arguments(root):
         LinemodGenerator(root, 1, batch_size=0)
     with pytest.raises(ValueError, match="loss_model_from=13"):
         LinemodGenerator(root, 1, loss_model_from=13)
+
+
+def test_non_finite_or_non_rotation_poses_are_skipped_when_the_generator_is_built(root):
+    scene = os.path.join(root, "data", "01")
+
+    def spoil(gt):
+        gt[0][0]["cam_t_m2c"][2] = float("nan")
+        gt[1][0]["cam_R_m2c"] = [2.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0]  # a stretch, not a rotation
+        gt[6][0]["cam_t_m2c"] = [0.0, 0.0, -500.0]
+
+    _edit_yaml(os.path.join(scene, "gt.yml"), spoil)
+    _edit_yaml(os.path.join(scene, "info.yml"), lambda info: info[4]["cam_K"].__setitem__(0, float("inf")))
+    with pytest.warns(UserWarning, match="skipped 1 of 6 images") as record:
+        gen = LinemodGenerator(root, 1, image_size=128)
+    assert gen.skipped == {
+        "NaN or infinite cam_R_m2c / cam_t_m2c in gt.yml": [0],
+        "cam_R_m2c is not a rotation matrix in gt.yml": [1],
+        "cam_t_m2c with the object behind the camera (z <= 0) in gt.yml": [6],
+        "cam_K not finite or without positive focal lengths in info.yml": [4],
+    }
+    assert len(record) == 4 and [e.image_id for e in gen.examples] == [2, 5]
+
+
+def test_an_image_damaged_after_the_build_is_skipped_counted_and_replaced(root):
+    import warnings
+
+    gen = LinemodGenerator(root, 1, image_size=128, batch_size=2, shuffle=False)
+    damaged = gen.examples[1].image_path
+    with open(damaged, "wb") as handle:
+        handle.write(b"\x89PNG\r\n\x1a\n truncated")
+    with pytest.warns(UserWarning, match=r"skipped image 1: Cannot read the image .*0001\.png.*1 of 6 images"):
+        inputs, targets = gen.compute_inputs_targets([0, 1])
+    assert inputs[0].shape[0] == 2 and gen.unreadable.keys() == {1}
+    # Known from now on: no second warning, and its place is taken by the next readable image.
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        images, _, used = gen.load_readable_group([1, 5])
+    assert used == [2, 5] and len(images) == 2
+    for example in gen.examples:
+        os.remove(example.image_path)
+    with pytest.raises(OSError, match="none of the 6 images can be read"):
+        with pytest.warns(UserWarning):
+            gen.load_readable_group([0])
