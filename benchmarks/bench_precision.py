@@ -152,13 +152,13 @@ def run(argv=None) -> dict:
     precisions = [p for p in args.precisions.split(",") if p]
     if sorted(set(precisions) - set(PRECISIONS)) or "f32" not in precisions:
         parser.error(f"--precisions must hold f32 (the reference) and only {PRECISIONS}, got {args.precisions!r}")
-    evaluate_cli_args = evaluate_cli._parse(rest)
+    evaluate_cli_args = evaluate_cli.parse_arguments(rest)
     _, config_path = resolve_weights(evaluate_cli_args.weights)
     run_config = model_config(config_path)[1] if config_path is not None else None
     if run_config is not None and run_config.get("model") and evaluate_cli_args.scale_subnet is None:
         evaluate_cli_args.scale_subnet = run_config["model"].get("scale_subnet")
     generator = evaluate_cli.create_test_generator(evaluate_cli_args, run_config)
-    model = evaluate_cli._load(evaluate_cli_args, generator, config_path, run_config)
+    model = evaluate_cli.load_evaluated_model(evaluate_cli_args, generator, config_path, run_config)
     threshold = evaluate_cli_args.score_threshold
     view = model.prediction_view(score_threshold=threshold)
     calibration_root = args.calibration_data or registry.resolve_dataset_path(evaluate_cli_args)

@@ -20,15 +20,13 @@ everything else here is plain numpy and text.
 from __future__ import annotations
 
 import dataclasses
-import time
 
 import numpy as np
 
 from epose.core import geometry
 from epose.core.files import write_atomically
 from epose.core.outputs import EVALUATION_SCORE_THRESHOLD, MAX_DETECTIONS
-from eval.detections import filtered_model, interpret_outputs, predict, select_detections
-from eval.generator_view import GeneratorView
+from eval.evaluate import image_detections
 
 BOP_CSV_HEADER = "scene_id,im_id,obj_id,score,R,t,time"
 UNKNOWN_TIME = -1.0
@@ -137,21 +135,33 @@ def predict_estimates(prediction_model, generator, score_threshold=EVALUATION_SC
         max_detections: int. Best detections per image.
         max_images: int or None. Only the first images.
     """
-    if not callable(getattr(generator, "image_key", None)):
-        raise TypeError(f"{type(generator).__name__} names no image by BOP ids (image_key); BOP results need a "
-                        "BOP dataset (generators.bop.BopGenerator).")
-    model = filtered_model(prediction_model, score_threshold, max_detections)
-    view = GeneratorView(generator, model)
-    object_ids = {label: generator.object_id_of_label(label) for label in view.labels}
-    count = generator.size() if max_images is None else min(generator.size(), int(max_images))
-    estimates = []
-    for index in range(count):
-        image = np.asarray(generator.load_image(index))
-        camera_matrix = np.asarray(generator.load_camera_matrix(index), dtype=np.float64)
-        start = time.perf_counter()
-        network_input, scale = view.preprocess(image)
-        outputs = interpret_outputs(predict(model, network_input, view.camera_input(camera_matrix, scale)))
-        detections = select_detections(outputs, scale, score_threshold, max_detections)
-        seconds = time.perf_counter() - start
-        estimates.extend(estimates_of_image(*generator.image_key(index), detections, object_ids, seconds))
-    return estimates
+    collect = BopEstimates(generator)
+    for index, _, _, detections, seconds in image_detections(prediction_model, generator,
+                                                             score_threshold=score_threshold,
+                                                             max_detections=max_detections, max_images=max_images):
+        collect(index, detections, seconds)
+    return collect.estimates
+
+
+class BopEstimates:
+    """Collects the BopEstimates of each image: a per-image hook of ``eval.evaluate.evaluate``.
+
+    Args:
+        generator: a generator with ``image_key(index) -> (scene_id, im_id)`` and
+            ``object_id_of_label(label)`` (``generators.bop.BopGenerator``), translations in mm.
+    Attributes:
+        estimates: list of BopEstimate, in image order.
+    """
+
+    def __init__(self, generator):
+        if not callable(getattr(generator, "image_key", None)):
+            raise TypeError(f"{type(generator).__name__} names no image by BOP ids (image_key); BOP results need "
+                            "a BOP dataset (generators.bop.BopGenerator).")
+        self.generator, self.estimates, self._object_ids = generator, [], {}
+
+    def __call__(self, index, detections, seconds=UNKNOWN_TIME):
+        for label in np.unique(detections.labels):
+            if int(label) not in self._object_ids:
+                self._object_ids[int(label)] = self.generator.object_id_of_label(int(label))
+        self.estimates.extend(estimates_of_image(*self.generator.image_key(index), detections, self._object_ids,
+                                                 seconds))

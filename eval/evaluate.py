@@ -12,6 +12,7 @@ eval.detections, the generator's methods in eval.generator_view.
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import dataclass, field
 
 import cv2
@@ -113,10 +114,40 @@ def _image_count(generator, max_images):
 # === The evaluation ===
 
 
+def image_detections(prediction_model, generator, view=None, score_threshold=EVALUATION_SCORE_THRESHOLD,
+                     max_detections=MAX_DETECTIONS, max_images=None, filtered=False):
+    """Runs a prediction model on a generator's images, one at a time: the one prediction loop.
+
+    Args:
+        prediction_model: as ``evaluate`` takes it; made to keep detections down to
+            ``score_threshold`` with ``filtered_model`` unless ``filtered`` says it is already.
+        generator: a dataset generator (eval.generator_view).
+        view: GeneratorView of the generator and the model, or None (one is made).
+        score_threshold: float. Detections with a higher score are kept.
+        max_detections: int. Best detections per image.
+        max_images: int or None. Only the first images.
+        filtered: bool. True when ``prediction_model`` comes from ``filtered_model`` already.
+    Yields:
+        (index, raw image (H, W, 3) uint8 RGB, camera matrix (3, 3), Detections, seconds):
+        ``seconds`` is the wall-clock time of preprocessing and prediction (reading the file
+        is not counted).
+    """
+    model = prediction_model if filtered else filtered_model(prediction_model, score_threshold, max_detections)
+    view = GeneratorView(generator, model) if view is None else view
+    for index in range(_image_count(generator, max_images)):
+        raw_image = np.asarray(generator.load_image(index))
+        camera_matrix = np.asarray(generator.load_camera_matrix(index), dtype=np.float64)
+        start = time.perf_counter()
+        image, scale = view.preprocess(raw_image)
+        outputs = interpret_outputs(predict(model, image, view.camera_input(camera_matrix, scale)))
+        detections = select_detections(outputs, scale, score_threshold, max_detections)
+        yield index, raw_image, camera_matrix, detections, time.perf_counter() - start
+
+
 def evaluate(prediction_model, generator, score_threshold=EVALUATION_SCORE_THRESHOLD, iou_threshold=0.5,
              save_path=None, report_path=None, plot_path=None, max_images=None, max_detections=MAX_DETECTIONS,
              symmetric_classes=None, thresholds: Thresholds | None = None, average="class",
-             matching="original") -> dict:
+             matching="original", per_image=()) -> dict:
     """Evaluates a prediction model on every image of a generator.
 
     Args:
@@ -142,6 +173,9 @@ def evaluate(prediction_model, generator, score_threshold=EVALUATION_SCORE_THRES
             generator's translation_scale_norm (units per metre; 1000 for mm).
         average: "class" (mean over classes, the original) or "instance".
         matching: "original" or "unassigned" (see ``match_detections``).
+        per_image: callables ``hook(index, detections, seconds)`` called with each image's
+            Detections (as ``image_detections`` yields them), so that writers of other
+            result forms (BOP CSV, nuScenes submission, KITTI labels) share this one pass.
     Returns:
         dict: "overall" {metric: float} with "ADD", "ADD-S", "ADD(-S)",
         "5cm_5deg", "2D_projection", "mAP", "AUC_ADD-S", "AUC_ADD(-S)",
@@ -163,14 +197,12 @@ def evaluate(prediction_model, generator, score_threshold=EVALUATION_SCORE_THRES
 
     accumulators = {label: _ClassAccumulator() for label in view.labels}
     has_pred_scale = has_gt_scale = False
-    for index in range(num_images):
-        raw_image = np.asarray(generator.load_image(index))
-        camera_matrix = np.asarray(generator.load_camera_matrix(index), dtype=np.float64)
+    for index, raw_image, camera_matrix, detections, seconds in image_detections(
+            model, generator, view, score_threshold, max_detections, num_images, filtered=True):
         gt = read_annotations(generator.load_annotations(index), view.points, index)
         view.note_annotation_flags(gt)
-        image, scale = view.preprocess(raw_image)
-        outputs = interpret_outputs(predict(model, image, view.camera_input(camera_matrix, scale)))
-        detections = select_detections(outputs, scale, score_threshold, max_detections)
+        for hook in per_image:
+            hook(index, detections, seconds)
         has_pred_scale |= detections.scalings is not None
         has_gt_scale |= gt.scales is not None
         _accumulate(accumulators, detections, gt, camera_matrix, iou_threshold, matching)

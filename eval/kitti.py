@@ -81,7 +81,7 @@ from epose.core.datasets import (
 )
 from epose.core.files import write_atomically
 from epose.core.outputs import EVALUATION_SCORE_THRESHOLD
-from eval.detections import filtered_model, interpret_outputs
+from eval.evaluate import image_detections
 from generators.kitti import poses_to_objects, read_label_file, split_projection, stack_objects
 
 
@@ -831,27 +831,47 @@ def evaluate_generator(prediction_model, generator, score_threshold=EVALUATION_S
     Returns:
         dict as ``evaluate_kitti``.
     """
-    prediction_model = filtered_model(prediction_model, score_threshold)
-    priors = np.asarray(generator.get_class_priors(), dtype=np.float64)
-    count = generator.size() if max_images is None else min(int(max_images), generator.size())
-    predictions, ground_truth = [], []
-    for index in range(count):
-        image, scale = generator.preprocess_image(generator.load_image(index))
-        camera = generator.get_camera_parameter_input(generator.load_camera_matrix(index), scale,
-                                                      generator.get_translation_scale_norm())
-        out = interpret_outputs(prediction_model.predict_on_batch([image[None], camera[None]]))
-        keep = out["scores"] > score_threshold
-        labels = out["labels"][keep]
-        sizes = priors[labels] * (out["scalings"][keep] if out["scalings"] is not None else 1.0)
+    collect = KittiDetections(generator)
+    for index, _, _, detections, seconds in image_detections(prediction_model, generator,
+                                                             score_threshold=score_threshold,
+                                                             max_images=max_images):
+        collect(index, detections, seconds)
+    return collect.evaluate(label_dir, min_overlaps)
+
+
+class KittiDetections:
+    """Collects each image's detections as KITTI objects: a per-image hook of ``eval.evaluate.evaluate``.
+
+    Each detection's size is its class prior times the predicted scale (the
+    prior alone without a scaling output); poses go back to KITTI label
+    arrays with ``generators.kitti.poses_to_objects``.
+
+    Args:
+        generator: ``generators.kitti.KittiGenerator``.
+    Attributes:
+        predictions: {image index: stacked objects}.
+    """
+
+    def __init__(self, generator):
+        self.generator, self.predictions = generator, {}
+        self._priors = np.asarray(generator.get_class_priors(), dtype=np.float64)
+
+    def __call__(self, index, detections, seconds=None):
+        generator = self.generator
+        labels = detections.labels
+        sizes = self._priors[labels] * (detections.scalings if detections.scalings is not None else 1.0)
         _, offset = split_projection(generator.images[index].projection)
-        predictions.append(poses_to_objects(
-            labels, out["scores"][keep], out["rotations"][keep] * math.pi, out["translations"][keep], sizes,
-            generator.class_to_name, offset, units_per_metre=generator.units_per_metre,
-            bboxes=out["boxes"][keep] / scale))
-        ground_truth.append(generator.ground_truth[index])
-    if label_dir is not None:
-        write_label_folder(label_dir, {generator.images[i].image_id: predictions[i] for i in range(count)})
-    return evaluate_kitti(predictions, ground_truth, min_overlaps=min_overlaps)
+        self.predictions[index] = poses_to_objects(
+            labels, detections.scores, detections.axis_angle, detections.translations, sizes,
+            generator.class_to_name, offset, units_per_metre=generator.units_per_metre, bboxes=detections.boxes)
+
+    def evaluate(self, label_dir=None, min_overlaps="standard"):
+        """``evaluate_kitti`` of the images collected; with ``label_dir`` their label files are written too."""
+        indices = sorted(self.predictions)
+        if label_dir is not None:
+            write_label_folder(label_dir, {self.generator.images[i].image_id: self.predictions[i] for i in indices})
+        return evaluate_kitti([self.predictions[i] for i in indices],
+                              [self.generator.ground_truth[i] for i in indices], min_overlaps=min_overlaps)
 
 
 # === Command line: python -m eval.kitti GT_DIR DET_DIR ===

@@ -36,7 +36,7 @@ from epose.core import geometry
 from epose.core.datasets import DEFAULT_ATTRIBUTES, DETECTION_ATTRIBUTES, DETECTION_CLASSES
 from epose.core.files import write_atomically
 from epose.core.outputs import EVALUATION_SCORE_THRESHOLD
-from eval.detections import filtered_model, interpret_outputs, select_detections
+from eval.evaluate import image_detections
 from generators.nuscenes import boxes_to_global
 
 # The devkit rejects a submission with more results in one sample.
@@ -227,20 +227,33 @@ def predict_submission(prediction_model, generator, score_threshold=EVALUATION_S
     Returns:
         the submission dict (``build_submission``).
     """
-    prediction_model = filtered_model(prediction_model, score_threshold)
-    priors_m = np.asarray(generator.size_priors_m, dtype=np.float64)
-    count = generator.size() if max_images is None else min(int(max_images), generator.size())
-    results = []
-    for index in range(count):
-        image, scale = generator.preprocess_image(generator.load_image(index))
-        camera = generator.get_camera_parameter_input(generator.load_camera_matrix(index), scale,
-                                                      generator.get_translation_scale_norm())
-        outputs = interpret_outputs(prediction_model.predict_on_batch(
-            [image[None].astype(np.float32), camera[None].astype(np.float32)]))
-        detections = select_detections(outputs, scale, score_threshold)
+    collect = SubmissionResults(generator)
+    for index, _, _, detections, seconds in image_detections(prediction_model, generator,
+                                                             score_threshold=score_threshold, max_images=max_images):
+        collect(index, detections, seconds)
+    return collect.submission()
+
+
+class SubmissionResults:
+    """Collects each image's submission entries: a per-image hook of ``eval.evaluate.evaluate``.
+
+    Args:
+        generator: ``NuScenesGenerator`` (its ``frames``, ``sample_tokens``,
+            ``class_to_name``, ``size_priors_m``, ``units_per_metre``).
+    """
+
+    def __init__(self, generator):
+        self.generator, self.results = generator, []
+        self._priors_m = np.asarray(generator.size_priors_m, dtype=np.float64)
+
+    def __call__(self, index, detections, seconds=None):
+        generator = self.generator
         scalings = detections.scalings if detections.scalings is not None else 1.0
-        sizes = priors_m[detections.labels] * scalings * generator.units_per_metre
-        results.extend(sample_results(
+        sizes = self._priors_m[detections.labels] * scalings * generator.units_per_metre
+        self.results.extend(sample_results(
             generator.frames[index], detections.labels, detections.scores, detections.axis_angle,
             detections.translations, sizes, generator.class_to_name, generator.units_per_metre))
-    return build_submission(generator.sample_tokens, results)
+
+    def submission(self):
+        """The submission dict (``build_submission``) of every sample of the split."""
+        return build_submission(self.generator.sample_tokens, self.results)

@@ -69,8 +69,9 @@ class OcclusionGenerator(LinemodFormatGenerator):
             prior (ePose); use with ``points="cube"``.
         object_ids: the Occlusion objects to annotate (default all 8, in
             class order); e.g. without 10 and 11 for ePose's "no symmetric".
-        symmetric: ``"bop"`` (default, ids 10, 11), ``"efficientpose"`` or
-            an iterable of symmetric object ids.
+        symmetric: None (default: the dataset's own symmetric objects, as a
+            synthetic dataset lists them, else ``"bop"``: ids 10, 11),
+            ``"bop"``, ``"efficientpose"`` or an iterable of symmetric object ids.
         **kwargs: the ``Generator`` arguments.
     """
 
@@ -79,7 +80,7 @@ class OcclusionGenerator(LinemodFormatGenerator):
     requires_instance = False
 
     def __init__(self, dataset_path, train=True, one_class=False, object_ids=datasets.OCCLUSION_OBJECT_IDS,
-                 symmetric=datasets.DEFAULT_SYMMETRY_CONVENTION, **kwargs):
+                 symmetric=None, **kwargs):
         object_ids = tuple(int(i) for i in object_ids)
         unknown = [i for i in object_ids if i not in datasets.OCCLUSION_MASK_VALUES]
         if unknown or not object_ids:
@@ -88,7 +89,8 @@ class OcclusionGenerator(LinemodFormatGenerator):
                 f"{datasets.OCCLUSION_OBJECT_IDS}, got {object_ids!r}."
             )
         self.one_class = bool(one_class)
-        self.symmetric_object_ids = datasets.symmetric_object_ids("occlusion", symmetric)
+        self.symmetric_object_ids = None if symmetric is None else datasets.symmetric_object_ids("occlusion",
+                                                                                                   symmetric)
         if self.one_class:
             self.class_to_name = {0: "object"}
             self.class_labels_to_object_ids = {0: 0}

@@ -81,7 +81,7 @@ def check_outputs(args) -> None:
             cli.check_output_file(path, option, example)
 
 
-def _parse(argv) -> argparse.Namespace:
+def parse_arguments(argv) -> argparse.Namespace:
     """The checked arguments, with the dataset's defaults filled in; raises ``BadInput``."""
     args = cli.parse_args(build_parser(), argv)
     if args.dataset_type is None:
@@ -134,7 +134,7 @@ def create_test_generator(args, run_config):
         raise BadInput(str(error)) from error
 
 
-def _load(args, generator, config_path, run_config):
+def load_evaluated_model(args, generator, config_path, run_config):
     """The model of ``--weights`` for the generator's classes; raises ``BadInput`` if it does not fit."""
     with cli.reading(f"--weights {args.weights}", "give a complete weights file (.h5) or a train.py run folder"):
         model, weights, _ = load_model(
@@ -153,13 +153,13 @@ def _load(args, generator, config_path, run_config):
 
 def run(argv=None) -> dict:
     """Parses, builds the generator and the model, evaluates; returns the result dict."""
-    args = _parse(argv)
+    args = parse_arguments(argv)
     # The evaluation modules import TensorFlow; imported after the checks so that -h and bad
     # options answer without it.
-    from eval.bop_results import predict_estimates, write_bop_csv
+    from eval.bop_results import BopEstimates, write_bop_csv
     from eval.evaluate import evaluate
-    from eval.kitti import evaluate_generator, format_table
-    from eval.nuscenes_submission import predict_submission, write_submission
+    from eval.kitti import KittiDetections, format_table
+    from eval.nuscenes_submission import SubmissionResults, write_submission
     from eval.report import format_summary, write_report
 
     _, config_path = resolve_weights(args.weights)
@@ -168,24 +168,26 @@ def run(argv=None) -> dict:
         args.scale_subnet = run_config["model"].get("scale_subnet")
     generator = create_test_generator(args, run_config)
     _check_classes(run_config, generator)
-    model = _load(args, generator, config_path, run_config)
+    model = load_evaluated_model(args, generator, config_path, run_config)
 
+    # The other result forms collect each image's detections during the one evaluation pass.
+    kitti = KittiDetections(generator) if registry.dataset_entry(args.dataset_type).kitti_ap else None
+    submission = SubmissionResults(generator) if args.submission else None
+    bop = BopEstimates(generator) if args.bop_csv else None
     result = evaluate(model, generator, score_threshold=args.score_threshold,
                       save_path=args.validation_image_save_path, report_path=None, plot_path=args.plot,
-                      max_images=args.max_images)
+                      max_images=args.max_images, per_image=[hook for hook in (kitti, submission, bop) if hook])
     print(format_summary(result))
-    if registry.dataset_entry(args.dataset_type).kitti_ap:
-        result["kitti"] = evaluate_generator(model, generator, args.score_threshold, args.max_images,
-                                             label_dir=args.kitti_labels)
+    if kitti is not None:
+        result["kitti"] = kitti.evaluate(label_dir=args.kitti_labels)
         print(format_table(result["kitti"]))
-    if args.submission:
-        submission = predict_submission(model, generator, args.score_threshold, args.max_images)
-        write_submission(submission, args.submission, generator.sample_tokens)
-        print(f"nuScenes submission ({len(submission['results'])} samples) written to {args.submission}")
-    if args.bop_csv:
-        estimates = predict_estimates(model, generator, args.score_threshold, max_images=args.max_images)
-        write_bop_csv(args.bop_csv, estimates)
-        print(f"BOP results ({len(estimates)} estimates) written to {args.bop_csv}")
+    if submission is not None:
+        written = submission.submission()
+        write_submission(written, args.submission, generator.sample_tokens)
+        print(f"nuScenes submission ({len(written['results'])} samples) written to {args.submission}")
+    if bop is not None:
+        write_bop_csv(args.bop_csv, bop.estimates)
+        print(f"BOP results ({len(bop.estimates)} estimates) written to {args.bop_csv}")
     if args.report:
         write_report(result, args.report)
         print(f"Report written to {args.report}")

@@ -25,7 +25,7 @@ from epose.apps.export_format import DEFAULT_NMS, FORMATS, NMS_MODES, PRECISION_
 from epose.apps.export_graph import export_metadata, group_norm_specs, serving_graph
 from epose.apps.export_openvino import DEFAULT_GRAPH_FORM, GRAPH_FORMS, check_precision
 from epose.apps.export_writers import write_onnx, write_openvino, write_savedmodel, write_tflite
-from epose.apps.predictor import _load_keras, add_model_arguments
+from epose.apps.predictor import load_keras, add_model_arguments
 from epose.apps.runs import BadInput, class_names
 
 
@@ -161,7 +161,7 @@ def main(argv=None):
         return int(error.code or 0)
     try:
         nms = _check_flags(args)
-        model, _, extra = _load_keras(args)
+        model, _, extra = load_keras(args)
         path = export_model(model, args.format, args.output, nms=nms, batch_size=args.batch_size,
                             precision=args.precision, calibration=_calibration(args, model),
                             class_names=class_names(extra), graph_form=args.openvino_graph,

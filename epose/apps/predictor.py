@@ -45,7 +45,7 @@ def add_model_arguments(parser):
                        help=f"detections per image (default {MAX_DETECTIONS})")
 
 
-def _load_keras(args):
+def load_keras(args):
     """(EfficientPose, weights file, the config file's dict) of the model flags."""
     return load_model(args.weights, args.config, phi=args.phi, num_classes=args.num_classes,
                       scale_subnet=args.scale_subnet, norm=args.norm, input_size=args.input_size,
@@ -54,7 +54,7 @@ def _load_keras(args):
 
 def load_keras_model(args):
     """EfficientPose built from the resolved configuration, with the weights loaded."""
-    return _load_keras(args)[0]
+    return load_keras(args)[0]
 
 
 @dataclasses.dataclass
@@ -83,10 +83,10 @@ def _export_predictor(args):
     model = ExportedModel(args.weights, score_threshold=args.score_threshold, spin=not args.no_spin)
     cfg = model.config
     if cfg is None:
-        return Predictor(model.predict, model.image_size, int(args.num_classes or 1),
+        return Predictor(model.predict, model.image_size, int(args.num_classes or 1), class_names=model.class_names,
                          description=f"{model.format} export {args.weights}")
     return Predictor(model.predict, model.image_size, cfg.num_classes, cfg.translation_scale_norm,
-                     description=f"{model.format} export {args.weights}")
+                     model.class_names, description=f"{model.format} export {args.weights}")
 
 
 def load_predictor(args):
@@ -95,7 +95,7 @@ def load_predictor(args):
         raise BadInput(f"Weights {args.weights!r} do not exist.")
     if is_export(args.weights):
         return _export_predictor(args)
-    model, weights, extra = _load_keras(args)
+    model, weights, extra = load_keras(args)
     cfg = model.config
     return Predictor(model.predict_detections, cfg.image_size, cfg.num_classes, cfg.translation_scale_norm,
                      class_names(extra),

@@ -39,6 +39,9 @@ class ObjectSpec:
     symmetric: bool. Whether the shape is symmetric (ADD-S in evaluation).
     rgba: (4,) floats in [0, 1]. Colour of the mesh (multiplies its texture, if any).
     units: str. Unit of the mesh file when diameter_mm is None ("mm", "cm" or "m").
+    symmetry_order: int. For a symmetric shape: 0 for a continuous symmetry about its axis
+        (a torus, a ball), n >= 2 for n-fold (a quarter turn maps a 2x2 lego brick onto itself:
+        4). The BOP layout writes it as ``symmetries_continuous`` or ``symmetries_discrete``.
     """
 
     name: str
@@ -48,6 +51,7 @@ class ObjectSpec:
     symmetric: bool = False
     rgba: tuple = (1.0, 1.0, 1.0, 1.0)
     units: str = "mm"
+    symmetry_order: int = 0
 
 
 # The built-in objects: pybullet_data meshes in the slots of the 8 Occlusion objects, scaled to
@@ -58,7 +62,7 @@ OBJECTS = (
     ObjectSpec("teddy", 1, "teddy2_VHACD_CHs.obj", 102.0, False, (0.62, 0.42, 0.25, 1.0)),
     ObjectSpec("mug", 5, "objects/mug.obj", 200.0, False, (0.85, 0.2, 0.2, 1.0)),
     ObjectSpec("bunny", 6, "bunny.obj", 155.0, False, (0.9, 0.85, 0.8, 1.0)),
-    ObjectSpec("lego", 8, "lego/lego.obj", 250.0, True, (1.0, 0.85, 0.2, 1.0)),
+    ObjectSpec("lego", 8, "lego/lego.obj", 250.0, True, (1.0, 0.85, 0.2, 1.0), symmetry_order=4),
     ObjectSpec("duck", 9, "duck.obj", 109.0, False),
     ObjectSpec("torus", 10, "torus/torus_textured.obj", 165.0, True),
     ObjectSpec("soccerball", 11, "soccerball.obj", 176.0, True),
@@ -140,7 +144,10 @@ class DatasetSpec:
             "height": int(self.height),
             "camera_K": [float(v) for row in self.camera_K for v in row],
             "train_fraction": float(self.train_fraction),
-            "objects": [dataclasses.asdict(obj) | {"rgba": list(obj.rgba)} for obj in self.objects],
+            # symmetry_order only where it is set: the description names what sets an object apart.
+            "objects": [{key: value for key, value in dataclasses.asdict(obj).items()
+                         if not (key == "symmetry_order" and value == 0)} | {"rgba": list(obj.rgba)}
+                        for obj in self.objects],
             # Plain lists, as the YAML file reads back.
             "params": json.loads(json.dumps(dataclasses.asdict(self.params))),
         }

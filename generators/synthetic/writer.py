@@ -20,7 +20,8 @@ the image too, ``bbox_obj`` may reach outside it, and ``visib_fract = px_count_v
 px_count_all``. A
 symmetric object (``ObjectSpec.symmetric``) is written with one continuous symmetry about the
 model axis whose bounding-box size differs most from the other two (the torus's axis; for the
-ball, whichever is longest).
+ball, whichever is longest), or with ``symmetry_order`` n >= 2 as the n - 1 turns of its
+discrete n-fold symmetry about that axis (the lego brick's quarter turns about its studs).
 
 A run writes into ``DIR.tmp-XXXX`` and renames it to DIR at the end; the marker
 ``DIR/synthetic_info.yml`` (the generation settings) is written last. The temporary folder
@@ -307,7 +308,14 @@ def symmetry_axis(info: dict) -> list:
 def bop_model_info(obj) -> dict:
     """The models_info.json entry of an object: diameter, min_*, size_* (mm), and its symmetry."""
     entry = {key: round(float(value), 6) for key, value in obj.info.items()}
-    if obj.spec.symmetric:
+    if obj.spec.symmetric and obj.spec.symmetry_order >= 2:
+        axis = np.asarray(symmetry_axis(obj.info))
+        turns = [geometry.axis_angle_to_matrix(axis * 2.0 * np.pi * k / obj.spec.symmetry_order)
+                 for k in range(1, obj.spec.symmetry_order)]
+        # 4x4 row-major model-frame transforms; the meshes are centred, so no translation.
+        entry["symmetries_discrete"] = [[round(float(v), 9) for v in np.block(
+            [[turn, np.zeros((3, 1))], [np.zeros((1, 3)), np.ones((1, 1))]]).ravel()] for turn in turns]
+    elif obj.spec.symmetric:
         entry["symmetries_continuous"] = [{"axis": symmetry_axis(obj.info), "offset": [0.0, 0.0, 0.0]}]
     return entry
 

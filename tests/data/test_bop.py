@@ -269,14 +269,19 @@ def test_estimates_of_an_image_name_objects_and_share_its_time():
 
 def test_the_synthetic_bop_layout_holds_the_linemod_layouts_images(tmp_path):
     synthetic = pytest.importorskip("generators.synthetic")
-    spec = synthetic.DatasetSpec(num_images=3, seed=1, objects=synthetic.select_objects(["duck", "torus"]),
+    spec = synthetic.DatasetSpec(num_images=3, seed=1, objects=synthetic.select_objects(["duck", "torus", "lego"]),
                                  width=96, height=72, camera_K=synthetic.camera_for(96, 72))
     linemod = synthetic.generate_dataset(tmp_path / "linemod", spec)
     bop = synthetic.generate_dataset(tmp_path / "bop", dataclasses.replace(spec, layout="bop"))
     assert synthetic.read_info(bop)["layout"] == "bop" and "layout" not in synthetic.read_info(linemod)
     infos = read_bop_models_info(str(bop / "models" / "models_info.json"))
-    assert {i: m.symmetric for i, m in infos.items()} == {9: False, 10: True}
+    assert {i: m.symmetric for i, m in infos.items()} == {8: True, 9: False, 10: True}
     np.testing.assert_array_equal(infos[10].symmetries_continuous[0]["axis"], [0, 1, 0])  # the torus's axis
+    # The lego brick: its three quarter turns about the studs' axis (y), discrete.
+    assert infos[8].symmetries_discrete.shape == (3, 4, 4) and not infos[8].symmetries_continuous
+    quarter = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    np.testing.assert_allclose(infos[8].symmetries_discrete[0][:3, :3], quarter, atol=1e-9)
+    np.testing.assert_allclose(infos[8].symmetries_discrete[:, :3, 3], 0.0)
     for obj_id in (9, 10):
         gt_yml = yaml.safe_load((linemod / "data" / f"{obj_id:02d}" / "gt.yml").read_text())
         for split, ids_file in (("train", "train.txt"), ("test", "test.txt")):
@@ -302,9 +307,9 @@ def test_the_synthetic_bop_layout_holds_the_linemod_layouts_images(tmp_path):
                 x1, y1, x2, y2 = bbox_from_mask(visible)
                 assert gt_info["bbox_visib"] == [x1, y1, x2 - x1, y2 - y1]
     targets = json.loads((bop / "test_targets_bop19.json").read_text())
-    assert {(t["scene_id"], t["obj_id"]) for t in targets} <= {(9, 9), (10, 10)}
+    assert {(t["scene_id"], t["obj_id"]) for t in targets} <= {(8, 8), (9, 9), (10, 10)}
     g = BopGenerator(str(bop), "train", image_size=128, min_visibility=0.0)
-    assert g.symmetric_object_ids == {10} and g.size() == 4
+    assert g.symmetric_object_ids == {8, 10} and g.size() == 6  # 2 training images of each object
 
 
 # === train.py and evaluate.py ===

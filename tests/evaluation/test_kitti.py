@@ -180,3 +180,22 @@ def test_evaluate_generator_writes_devkit_label_files(root, tmp_path):
     np.testing.assert_allclose(car["location"][[0, 2]], [1.0, 20.0], atol=1e-6)
     assert car["location"][1] == pytest.approx(0.75 + generator.get_class_priors()[0][1] / 2, abs=1e-6)
     assert car["rotation_y"] == pytest.approx(0.3, abs=1e-6)
+
+
+def test_the_evaluation_and_the_kitti_figures_share_one_pass_over_the_images(root):
+    from eval.evaluate import evaluate
+
+    class Counting(_OneCarModel):
+        calls = 0
+
+        def predict_on_batch(self, inputs):
+            Counting.calls += 1
+            return super().predict_on_batch(inputs)
+
+    generator = kitti.KittiGenerator(root, split="training", verbose=False, image_size=128, shuffle=False)
+    collect = kitti_eval.KittiDetections(generator)
+    result = evaluate(Counting(), generator, score_threshold=0.5, per_image=[collect])
+    assert Counting.calls == generator.size() == 3 and sorted(collect.predictions) == [0, 1, 2]
+    assert "ADD(-S)" in result["overall"]
+    alone = kitti_eval.evaluate_generator(_OneCarModel(), generator, score_threshold=0.5)
+    assert collect.evaluate()["ap"] == alone["ap"]
