@@ -1,6 +1,6 @@
 """Train EfficientPose / ePose (Keras 3).
 
-    python train.py --phi 0 linemod                      # built-in synthetic Linemod, object 8
+    python train.py --phi 0 linemod                      # built-in synthetic Linemod, the bunny (object 6)
     python train.py --phi 0 linemod /data/Linemod_preprocessed --object-id 8
     python train.py --phi 0 --scale-subnet --loss-points cube --one-class occlusion /data/Linemod_preprocessed
     python train.py --resume checkpoints/<date>/object_8 # continue an interrupted run

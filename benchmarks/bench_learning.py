@@ -36,6 +36,7 @@ import keras
 
 from epose.apps.training import train
 from epose.apps.training.recipe import recipe_flags, warmup_steps
+from epose.apps.training.run import TRACE_FIRST_MIN_STEPS
 from eval.plots import plot_learning_curves
 
 PROTOCOLS = {
@@ -43,10 +44,13 @@ PROTOCOLS = {
     "full": dict(image_size=512, batch_size=8, num_images=2000, occlusion_images=1000),
 }
 OBJECT = ("bunny", 6)
+# The memorize variant's training images (the first of the base variant's) and its test split.
+MEMORIZE_IMAGES = 16
 # The swapped variant trains the bunny with this object's cube corners in the loss.
 PARTNER = ("duck", 9)
-# Occlusion objects without the symmetric ones (eggbox's and glue's slots: the torus and the ball).
-ASYMMETRIC_OCCLUSION_IDS = ["1", "5", "6", "8", "9", "12"]
+# Occlusion objects without the symmetric ones of the built-in data: the lego brick (8) and
+# eggbox's and glue's slots, the torus (10) and the ball (11).
+ASYMMETRIC_OCCLUSION_IDS = ["1", "5", "6", "9", "12"]
 # train.py's from-scratch recipe; the protocol sets the image and batch size and the length.
 RECIPE = recipe_flags(exclude=("image_size", "batch_size", "epochs"))
 SCALE = RECIPE + ["--scale-subnet", "--norm", "batch", "--loss-points", "cube"]
@@ -56,7 +60,9 @@ ONE_CLASS = SCALE + ["--one-class"]
 # subcommand, the paper's ADD(-S) (ePose, Table 1) and what it is.
 VARIANTS = {
     "base": dict(flags=RECIPE + ["--loss-points", "mesh"], paper=None,
-                 what="the recipe (6D rotation), mesh points in the loss"),
+                 what="the recipe (6D rotation, disentangled pose loss), mesh points in the loss"),
+    "joint": dict(flags=RECIPE + ["--loss-points", "mesh", "--pose-loss", "joint"], paper=None,
+                  what="the recipe with the original's joint point loss of the pose, mesh points in the loss"),
     "axis_angle": dict(flags=RECIPE + ["--loss-points", "mesh", "--rotation", "axis_angle"], paper=None,
                        what="the recipe with the original's axis-angle rotation, mesh points in the loss"),
     "cube": dict(flags=RECIPE + ["--loss-points", "cube"], paper=0.91,
@@ -74,6 +80,14 @@ VARIANTS = {
     "no_symmetric": dict(flags=ONE_CLASS + ["--scale-activation", "linear"], paper=0.13, data="occlusion",
                          subcommand=["--object-ids", *ASYMMETRIC_OCCLUSION_IDS],
                          what="as scale_linear with the symmetric objects left out"),
+    # Can the network fit the rotation at all? 16 training images, no 6DoF augmentation, scored
+    # on the same 16 images: a check of the pipeline, not a held-out figure.
+    "memorize": dict(flags=RECIPE + ["--loss-points", "mesh", "--no-6dof-augmentation"], paper=None,
+                     data="memorize", steps_per_epoch=50, epochs=14,
+                     what=f"the recipe on {MEMORIZE_IMAGES} training images, scored on the same images"),
+    "memorize_joint": dict(flags=RECIPE + ["--loss-points", "mesh", "--no-6dof-augmentation", "--pose-loss", "joint"],
+                           paper=None, data="memorize", steps_per_epoch=50, epochs=14,
+                           what="as memorize with the original's joint pose loss"),
     "original": dict(flags=["--loss-points", "mesh"], paper=None,
                      what="the original's optimisation (Adam 1e-4, frozen BatchNorm, plateau) at this protocol"),
 }
@@ -86,6 +100,8 @@ def dataset(out: pathlib.Path, protocol: dict, seed: int, kind: str = "linemod")
 
     if kind == "swapped":
         return with_partner_model(dataset(out, protocol, seed), out / "data")
+    if kind == "memorize":
+        return first_images_view(dataset(out, protocol, seed), out / "data", MEMORIZE_IMAGES)
     if kind == "occlusion":
         spec = synthetic.DatasetSpec(scene="occlusion", num_images=protocol["occlusion_images"], seed=seed)
         path = out / "data" / f"occlusion_{protocol['occlusion_images']}_seed{seed}"
@@ -127,6 +143,30 @@ def with_partner_model(data: pathlib.Path, parent: pathlib.Path) -> pathlib.Path
     return view
 
 
+def first_images_view(data: pathlib.Path, parent: pathlib.Path, count: int) -> pathlib.Path:
+    """A view of ``data`` whose train and test splits are both the first ``count`` training images.
+
+    Everything else (images, masks, poses, models) is a link to ``data``'s.
+    """
+    scene = f"{OBJECT[1]:02d}"
+    view = parent / f"{data.name}_first_{count}"
+    ids = (data / "data" / scene / "train.txt").read_text().split()[:count]
+    if (view / "data" / scene / "test.txt").is_file() and \
+            (view / "data" / scene / "test.txt").read_text().split() == ids:
+        return view
+    shutil.rmtree(view, ignore_errors=True)
+    (view / "data" / scene).mkdir(parents=True)
+    for name in ("rgb", "mask", "depth", "gt.yml", "info.yml"):
+        source = data / "data" / scene / name
+        if source.exists():
+            (view / "data" / scene / name).symlink_to(source.resolve())
+    (view / "models").symlink_to((data / "models").resolve(), target_is_directory=True)
+    shutil.copy(data / "synthetic_info.yml", view / "synthetic_info.yml")
+    for split in ("train.txt", "test.txt"):
+        (view / "data" / scene / split).write_text("\n".join(ids) + "\n")
+    return view
+
+
 def _finite(value, digits=None):
     """A float (rounded to ``digits`` if given), or None for a missing or undefined (NaN) figure."""
     if value is None or not math.isfinite(float(value)):
@@ -137,9 +177,10 @@ def _finite(value, digits=None):
 class Clock(keras.callbacks.Callback):
     """Training time (evaluation and the first, tracing step excluded), the budget stop and the curve."""
 
-    def __init__(self, budget_s=math.inf):
+    def __init__(self, budget_s=math.inf, max_steps=None):
         super().__init__()
-        self.budget_s, self.train_s, self.steps, self.step_s, self.curve = budget_s, 0.0, 0, [], []
+        self.budget_s, self.max_steps = budget_s, max_steps
+        self.train_s, self.steps, self.step_s, self.curve = 0.0, 0, [], []
 
     def on_train_batch_begin(self, batch, logs=None):
         self.began = time.perf_counter()
@@ -150,7 +191,7 @@ class Clock(keras.callbacks.Callback):
         self.steps += 1
         # The first step traces the graph: compile time, not training time.
         self.train_s += seconds if self.steps > 1 else 0.0
-        if self.train_s >= self.budget_s:
+        if self.train_s >= self.budget_s or (self.max_steps is not None and self.steps >= self.max_steps):
             self.model.stop_training = True
 
     def on_epoch_end(self, epoch, logs=None):
@@ -175,10 +216,15 @@ def _argv(variant, protocol, data, seed, epochs, steps, run_dir, extra=()):
 
 
 def step_seconds(variant, protocol, data, seed) -> float:
-    """Median seconds of a training step of this variant, after its first (traced) steps."""
-    clock = Clock()
+    """Median seconds of a training step of this variant, after its first (traced) steps.
+
+    The probe is set up as a run of ``TRACE_FIRST_MIN_STEPS`` steps, so that it
+    runs the graph a real run runs, and stops after ``PROBE_STEPS``.
+    """
+    clock = Clock(max_steps=PROBE_STEPS)
     with tempfile.TemporaryDirectory(prefix="bench-learning-probe-") as work:
-        argv = _argv(variant, protocol, data, seed, 1, PROBE_STEPS, work, ["--no-evaluation", "--no-snapshots"])
+        argv = _argv(variant, protocol, data, seed, 1, max(PROBE_STEPS, TRACE_FIRST_MIN_STEPS), work,
+                     ["--no-evaluation", "--no-snapshots"])
         train(argv, extra_callbacks=[clock])
     return statistics.median(clock.step_s[2:])
 
@@ -214,9 +260,10 @@ def run_variant(name, protocol, seed, minutes, out) -> dict:
     probe = step_seconds(variant, protocol, data, seed)
     gc.collect()
     keras.backend.clear_session()
-    steps_per_epoch = training_images(data, variant) // protocol["batch_size"]
+    steps_per_epoch = variant.get("steps_per_epoch") or training_images(data, variant) // protocol["batch_size"]
     total = max(int(minutes * 60.0 / probe), steps_per_epoch)
-    epochs = max(1, math.ceil(total / steps_per_epoch))
+    # A variant with its own length keeps it; --minutes then only caps it.
+    epochs = variant.get("epochs") or max(1, math.ceil(total / steps_per_epoch))
     extra = []
     if "cosine" in variant["flags"]:
         extra = ["--warmup-steps", str(warmup_steps(epochs, steps_per_epoch))]

@@ -64,6 +64,8 @@ DEFAULT_LOSS_WEIGHTS = {"classification": 1.0, "regression": 1.0, "transformatio
 ORIGINAL_FOCAL_GAMMA = 1.5
 
 SYMMETRIC_LOSSES = ("add_s", "add_s_volume")
+# Forms of the pose term: the original's one point loss, or rotation and translation apart.
+POSE_LOSSES = ("joint", "disentangled")
 
 # Anchor states in the last column of every target.
 _IGNORE, _BACKGROUND, _POSITIVE = -1.0, 0.0, 1.0
@@ -277,6 +279,16 @@ class TransformationLoss(keras.losses.Loss):
     shrinking, so ``volume_weight`` of 1 or more keeps the true size a
     minimum in typical cases. It requires ``scale_subnet=True``.
 
+    ``pose_loss="disentangled"`` splits the point loss in two terms: the
+    rotation (and scale) term compares ``R_pred (p * s_pred) + t_true`` with
+    the target points, and the translation term adds ``|t_pred - t_true|``
+    (mm). In the joint form a translation error much larger than the object
+    turns the rotation's gradient into the mean of nearly parallel
+    per-point directions, which cancels over points centred on the origin,
+    so from random weights the rotation learns only after the translation
+    has; the split gives the rotation its full gradient from the first step.
+    Both forms are 0 exactly at the true pose.
+
     Args:
         model_points: array-like (num_classes, P, 3), float. Prior points of
             each class in the object frame (mm): cube corners or mesh samples,
@@ -288,6 +300,8 @@ class TransformationLoss(keras.losses.Loss):
         symmetric_loss: str. ``"add_s"`` or ``"add_s_volume"``.
         volume_weight: float >= 0. Weight of the extent term of
             ``"add_s_volume"``.
+        pose_loss: str. ``"joint"`` (the original's: one point loss of the
+            whole pose) or ``"disentangled"`` (see above).
 
     Call:
         y_true: (B, A, T + 3), T = ``transformation_width(scale_subnet)``: rotation
@@ -307,6 +321,7 @@ class TransformationLoss(keras.losses.Loss):
         scale_subnet=False,
         symmetric_loss="add_s",
         volume_weight=1.0,
+        pose_loss="joint",
         name="transformation_loss",
         **kwargs,
     ):
@@ -333,6 +348,9 @@ class TransformationLoss(keras.losses.Loss):
             )
         if float(volume_weight) < 0.0:
             raise ValueError(f"volume_weight ({volume_weight}) must be >= 0.")
+        if pose_loss not in POSE_LOSSES:
+            raise ValueError(f"pose_loss ({pose_loss!r}) must be one of {POSE_LOSSES}.")
+        self.pose_loss = pose_loss
         self.model_points = points
         self.num_rotation_parameters = int(num_rotation_parameters)
         self.scale_subnet = bool(scale_subnet)
@@ -372,7 +390,10 @@ class TransformationLoss(keras.losses.Loss):
         t = self._split(true, NUM_ROTATION_PARAMETERS)
         p = self._split(pred, self.num_rotation_parameters)
         points_true = transform_points(prior, t["rotation"], t["translation"], t["scale"])
-        points_pred = transform_points(prior, p["rotation"], p["translation"], p["scale"])
+        disentangled = self.pose_loss == "disentangled"
+        # Disentangled: the rotation term sees the true translation, the translation has its own term.
+        points_pred = transform_points(prior, p["rotation"], t["translation"] if disentangled else p["translation"],
+                                       p["scale"])
 
         asymmetric = tf.logical_not(is_symmetric)
         add = add_distance(tf.boolean_mask(points_pred, asymmetric), tf.boolean_mask(points_true, asymmetric))
@@ -381,6 +402,8 @@ class TransformationLoss(keras.losses.Loss):
         sym_pred = tf.boolean_mask(points_pred, is_symmetric)
         sym_true = tf.boolean_mask(points_true, is_symmetric)
         total += tf.reduce_sum(add_s_distance(sym_pred, sym_true))
+        if disentangled:
+            total += tf.reduce_sum(_safe_sqrt(tf.reduce_sum(tf.square(p["translation"] - t["translation"]), axis=-1)))
 
         if self.symmetric_loss == "add_s_volume":
             scale_true = tf.boolean_mask(t["scale"], is_symmetric)
@@ -401,12 +424,14 @@ class TransformationLoss(keras.losses.Loss):
             scale_subnet=self.scale_subnet,
             symmetric_loss=self.symmetric_loss,
             volume_weight=self.volume_weight,
+            pose_loss=self.pose_loss,
         )
         return config
 
 
 def build_losses(model_points, scale_subnet=False, symmetric_loss="add_s", volume_weight=1.0,
-                 focal_gamma=ORIGINAL_FOCAL_GAMMA, num_rotation_parameters=NUM_ROTATION_PARAMETERS):
+                 focal_gamma=ORIGINAL_FOCAL_GAMMA, num_rotation_parameters=NUM_ROTATION_PARAMETERS,
+                 pose_loss="joint"):
     """The ``loss`` dict for ``model.compile``, keyed by output name.
 
     Args:
@@ -417,6 +442,8 @@ def build_losses(model_points, scale_subnet=False, symmetric_loss="add_s", volum
         focal_gamma: float. Focal exponent; the original trains with
             ``ORIGINAL_FOCAL_GAMMA`` (1.5).
         num_rotation_parameters: int. The model's rotation form, 3 or 6.
+        pose_loss: str. ``"joint"`` (the original's) or ``"disentangled"``
+            (``TransformationLoss``).
 
     Returns:
         dict: ``{"classification": FocalLoss, "regression": SmoothL1Loss,
@@ -432,5 +459,6 @@ def build_losses(model_points, scale_subnet=False, symmetric_loss="add_s", volum
             scale_subnet=scale_subnet,
             symmetric_loss=symmetric_loss,
             volume_weight=volume_weight,
+            pose_loss=pose_loss,
         ),
     }

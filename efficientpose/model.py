@@ -248,7 +248,7 @@ class EfficientPoseModel(keras.Model):
 
     # === Training ===
     def compile(self, optimizer=None, loss=None, loss_weights=None, *, model_points=None, symmetric_loss="add_s",
-                volume_weight=1.0, **kwargs):
+                volume_weight=1.0, pose_loss="joint", **kwargs):
         """keras.Model.compile with the original's training defaults.
 
         Args:
@@ -264,6 +264,8 @@ class EfficientPoseModel(keras.Model):
                 mm (e.g. ``generator.get_all_3d_model_points_array_for_loss()``).
             symmetric_loss: ``"add_s"`` or ``"add_s_volume"`` (with ``loss=None``).
             volume_weight: float >= 0. Extent-term weight of ``"add_s_volume"``.
+            pose_loss: ``"joint"`` (the original's) or ``"disentangled"``
+                (``efficientpose.losses.TransformationLoss``), with ``loss=None``.
             **kwargs: further ``keras.Model.compile`` arguments (``metrics``,
                 ``run_eagerly``, ``jit_compile``, ...).
         """
@@ -276,7 +278,7 @@ class EfficientPoseModel(keras.Model):
             loss = build_losses(model_points, scale_subnet=self._model_config.scale_subnet,
                                 num_rotation_parameters=self._model_config.num_rotation_parameters,
                                 symmetric_loss=symmetric_loss, volume_weight=volume_weight,
-                                focal_gamma=ORIGINAL_FOCAL_GAMMA)
+                                focal_gamma=ORIGINAL_FOCAL_GAMMA, pose_loss=pose_loss)
         elif model_points is not None:
             raise ValueError("compile() got both loss= and model_points=; model_points= only builds the default "
                              "losses, so pass one of them.")

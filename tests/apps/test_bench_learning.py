@@ -79,3 +79,22 @@ def test_the_swapped_view_shares_the_images_and_adds_the_partners_model(tmp_path
     duck_cube = generator.object_models[9].cube
     assert (generator.get_all_3d_model_points_array_for_loss()[0] == duck_cube.astype("float32")).all()
     assert bench_learning.with_partner_model(data, tmp_path) == view  # made once
+
+
+def test_the_memorize_view_scores_the_training_images_themselves(tmp_path):
+    from generators import synthetic
+    from generators.linemod import LinemodGenerator
+
+    data = tmp_path / "bunny"
+    spec = synthetic.DatasetSpec(scene="linemod", objects=synthetic.select_objects(["bunny"]), num_images=5,
+                                 width=96, height=72, camera_K=synthetic.camera_for(96, 72))
+    synthetic.generate_dataset(data, spec)
+    first = (data / "data" / "06" / "train.txt").read_text().split()[:2]
+    view = bench_learning.first_images_view(data, tmp_path, 2)
+    assert (view / "data" / "06" / "rgb").resolve() == (data / "data" / "06" / "rgb").resolve()
+    train = LinemodGenerator(view, 6, train=True)
+    test = LinemodGenerator(view, 6, train=False)
+    assert [e.image_id for e in train.examples] == [e.image_id for e in test.examples] == [int(i) for i in first]
+    assert bench_learning.first_images_view(data, tmp_path, 2) == view  # made once
+    variant = bench_learning.VARIANTS["memorize"]
+    assert variant["data"] == "memorize" and "--no-6dof-augmentation" in variant["flags"]

@@ -84,7 +84,8 @@ def test_the_built_in_data_trains_with_the_recipe_unless_an_option_is_given(tmp_
     # The subcommand's --object-id is not a top-level flag.
     assert recipe_flags(exclude=("image_size", "batch_size", "epochs")) == [
         "--lr", "0.001", "--lr-schedule", "cosine", "--no-freeze-bn", "--no-color-augmentation",
-        "--rotation", "6d"]
+        "--rotation", "6d", "--pose-loss", "disentangled"]
+    assert with_folder.pose_loss == "joint"
     assert warmup_steps(50, 40) == 100 and warmup_steps(1, 2) == 1
 
 
@@ -143,3 +144,45 @@ def test_resuming_a_run_folder_older_than_the_new_options_takes_their_defaults(t
     args = resume.resumed_arguments(parser.parse_args(["--resume", str(run)]), parser)
     assert (args.lr_schedule, args.warmup_steps, args.transformation_weight, args.recipe) == ("plateau", 0, 0.02, {})
     assert args.lr == saved["lr"] and args.dataset_type == "linemod"
+
+
+def test_pose_loss_option_and_the_recipe_choice(tmp_path):
+    from epose.apps.training.recipe import BUILT_IN_RECIPE
+
+    assert cli.parse_args(["linemod", str(tmp_path)]).pose_loss == "joint"  # the original's, with a dataset
+    assert cli.parse_args(["--pose-loss", "disentangled", "linemod", str(tmp_path)]).pose_loss == "disentangled"
+    assert BUILT_IN_RECIPE["pose_loss"] == "disentangled"
+
+
+def test_tracing_the_step_before_fit_leaves_every_variable_as_it_was():
+    import keras
+
+    from efficientpose import build_efficientpose
+    from epose.apps.training.network import trace_training_step
+    from epose.core import geometry
+    from tests._inference_fixture import SIZE, tiny_inputs
+
+    model = build_efficientpose(0, 1, input_size=SIZE, freeze_bn=False)
+    points = geometry.cube_corners(np.array([60.0, 80.0, 100.0]), order="canonical")[None].astype(np.float32)
+    model.compile(optimizer=keras.optimizers.Adam(1e-2), model_points=points, pose_loss="disentangled")
+    inputs = tiny_inputs(0)
+    # All anchors negative (state 0): the focal loss alone moves the weights in a real step.
+    # Targets carry one more channel than the outputs (the anchor state), the transformation's
+    # the axis-angle rotation, the translation, is_symmetric, the class and the state.
+    anchors = model.training.outputs[0].shape[1]
+    targets = [np.zeros((2, anchors, width), np.float32) for width in (1 + 1, 4 + 1, 3 + 3 + 3)]
+    training = model.training
+
+    def values(variables):
+        return [variable.numpy().copy() for variable in variables]
+
+    weights, statistics = values(training.trainable_variables), values(training.non_trainable_variables)
+    trace_training_step(model, (inputs, targets))
+    assert training.train_function is not None and training.optimizer.built
+    assert int(training.optimizer.iterations.numpy()) == 0
+    assert all(np.array_equal(a, b) for a, b in zip(weights, values(training.trainable_variables)))
+    assert all(np.array_equal(a, b) for a, b in zip(statistics, values(training.non_trainable_variables)))
+    moments = [v for v in training.optimizer.variables if "momentum" in v.name or "velocity" in v.name]
+    assert moments and all(not np.any(slot) for slot in values(moments))  # Adam's moments still 0
+    training.train_on_batch(inputs, targets)  # a real step does change them
+    assert not all(np.array_equal(a, b) for a, b in zip(weights, values(training.trainable_variables)))

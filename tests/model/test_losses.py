@@ -65,7 +65,8 @@ def smooth_l1_numpy(y_true, y_pred, sigma):
     return total / max(1, int(np.sum(y_true[..., -1] == 1)))
 
 
-def transformation_numpy(y_true, y_pred, points, scale_subnet, symmetric_loss="add_s", volume_weight=1.0):
+def transformation_numpy(y_true, y_pred, points, scale_subnet, symmetric_loss="add_s", volume_weight=1.0,
+                         pose_loss="joint"):
     w = 9 if scale_subnet else 6
     values = []
     for b, a in zip(*np.nonzero(y_true[..., -1] == 1)):
@@ -74,7 +75,8 @@ def transformation_numpy(y_true, y_pred, points, scale_subnet, symmetric_loss="a
         s_true = t[3:6] if scale_subnet else np.ones(3)
         s_pred = p[3:6] if scale_subnet else np.ones(3)
         target = Rotation.from_rotvec(t[:3] * np.pi).apply(prior * s_true) + t[w - 3 : w]
-        pred = Rotation.from_rotvec(p[:3] * np.pi).apply(prior * s_pred) + p[w - 3 : w]
+        t_used = t[w - 3 : w] if pose_loss == "disentangled" else p[w - 3 : w]
+        pred = Rotation.from_rotvec(p[:3] * np.pi).apply(prior * s_pred) + t_used
         if t[w] == 1:
             dist = np.linalg.norm(target[:, None, :] - pred[None, :, :], axis=-1)
             value = dist.min(axis=1).mean()
@@ -83,6 +85,8 @@ def transformation_numpy(y_true, y_pred, points, scale_subnet, symmetric_loss="a
                 value += volume_weight * radius * np.abs(np.log(s_pred / s_true)).mean()
         else:
             value = np.linalg.norm(target - pred, axis=-1).mean()
+        if pose_loss == "disentangled":
+            value += np.linalg.norm(p[w - 3 : w] - t[w - 3 : w])
         values.append(value)
     return float(np.mean(values)) if values else 0.0
 
@@ -198,6 +202,44 @@ def test_transformation_matches_numpy(scale_subnet, symmetric_loss, num_points):
     # The same under tf.function (graph mode, unknown number of positives).
     graph_value = tf.function(lambda t, p: loss(t, p))(tf.constant(y_true), tf.constant(y_pred))
     np.testing.assert_allclose(float(graph_value), expected, rtol=1e-4)
+
+
+@pytest.mark.parametrize("scale_subnet, symmetric_loss", [(False, "add_s"), (True, "add_s_volume")])
+def test_disentangled_pose_loss_matches_numpy_and_is_zero_at_the_true_pose(scale_subnet, symmetric_loss):
+    points, y_true, y_pred = transformation_inputs(np.random.default_rng(14), scale_subnet)
+    loss = TransformationLoss(points, scale_subnet=scale_subnet, symmetric_loss=symmetric_loss,
+                              pose_loss="disentangled")
+    expected = transformation_numpy(y_true, y_pred, points, scale_subnet, symmetric_loss, pose_loss="disentangled")
+    np.testing.assert_allclose(float(loss(y_true, y_pred)), expected, rtol=1e-4)
+    width = 9 if scale_subnet else 6
+    assert float(loss(y_true, y_true[..., :width].copy())) < 1e-3
+    restored = TransformationLoss.from_config(json.loads(json.dumps(loss.get_config())))
+    assert restored.pose_loss == "disentangled"
+    np.testing.assert_allclose(float(restored(y_true, y_pred)), expected, rtol=1e-4)
+    with pytest.raises(ValueError, match="pose_loss"):
+        TransformationLoss(points, pose_loss="split")
+
+
+def test_far_translation_starves_the_joint_rotation_gradient_but_not_the_disentangled_one():
+    """The reason for the disentangled form: 1 m off in depth, the joint loss barely sees a 60 degree error."""
+    points = cube_corners(np.array([100.0, 100.0, 100.0])).astype(np.float32)[None]
+    rot_true = np.zeros(3)
+    rot_pred = np.array([0.0, 0.0, 60.0 / 180.0])  # axis-angle / pi
+    t_true = np.array([0.0, 0.0, 800.0])
+
+    def rotation_gradient(pose_loss, depth_error):
+        t_pred = t_true + [0.0, 0.0, depth_error]
+        y_true = np.concatenate([rot_true, t_true, [0.0, 0.0, 1.0]])[None, None].astype(np.float32)
+        pred = tf.Variable(np.concatenate([rot_pred, t_pred])[None, None].astype(np.float32))
+        with tf.GradientTape() as tape:
+            value = TransformationLoss(points, pose_loss=pose_loss)(y_true, pred)
+        return np.linalg.norm(tape.gradient(value, pred).numpy()[0, 0, :3])
+
+    near_joint, far_joint = rotation_gradient("joint", 0.0), rotation_gradient("joint", 1000.0)
+    near_split, far_split = rotation_gradient("disentangled", 0.0), rotation_gradient("disentangled", 1000.0)
+    assert far_joint < 0.1 * near_joint
+    np.testing.assert_allclose(far_split, near_split, rtol=1e-5)
+    np.testing.assert_allclose(near_split, near_joint, rtol=1e-5)
 
 
 def test_transformation_targets_use_the_true_scale():

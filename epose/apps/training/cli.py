@@ -18,7 +18,7 @@ import os
 import sys
 import time
 
-from efficientpose.losses import DEFAULT_LOSS_WEIGHTS
+from efficientpose.losses import DEFAULT_LOSS_WEIGHTS, POSE_LOSSES
 from efficientpose.model import ORIGINAL_LEARNING_RATE
 from epose.apps.runs import BadInput
 from epose.apps.training.distribute import MIXED_PRECISION_CHOICES, STRATEGIES, explicit_mixed_precision
@@ -122,6 +122,9 @@ def _epose_options(parser):
     parser.add_argument("--symmetric-loss", choices=("add_s", "add_s_volume"), default="add_s",
                         help="loss of symmetric objects; add_s_volume adds an extent term (needs --scale-subnet)")
     parser.add_argument("--volume-weight", type=float, default=1.0, help="weight of the add_s_volume term")
+    parser.add_argument("--pose-loss", choices=POSE_LOSSES, default="joint",
+                        help="joint: the original's one point loss of the pose; disentangled: the rotation's "
+                             "point loss at the true translation plus the translation's own error")
 
 
 def _run_options(parser):

@@ -83,6 +83,32 @@ def optimizer_of(args):
     return keras.optimizers.Adam(learning_rate=schedule, clipnorm=ORIGINAL_CLIPNORM)
 
 
+def trace_training_step(model, batch) -> None:
+    """Traces the compiled training step on one batch before ``fit``, leaving every variable as it was.
+
+    On a CPU, the step that ``fit`` traces first from its dataset iterator
+    runs markedly slower for the whole run than the same step traced first
+    from a batch of arrays; tracing it here from ``batch`` gives ``fit`` the
+    fast graph. The step really runs once, so the model's and the
+    optimizer's variables (weights, BatchNorm statistics, Adam moments, the
+    step counter) are saved before and put back after: training then goes on
+    exactly as without this call.
+
+    Args:
+        model: a compiled EfficientPose (``model.training`` is traced).
+        batch: (inputs, targets) of one training batch, as the training dataset yields them.
+    """
+    training = model.training
+    if not training.optimizer.built:
+        training.optimizer.build(training.trainable_variables)
+    variables = list(training.variables) + list(training.optimizer.variables)
+    saved = [variable.numpy() for variable in variables]
+    training.train_on_batch(*batch)
+    for variable, value in zip(variables, saved):
+        variable.assign(value)
+    training.reset_metrics()
+
+
 def compile_model(model, generator, args) -> None:
     """The model's own compile: Adam (``optimizer_of``) and the original's losses, weighted 1 / 1 / ``--transformation-weight``.
 
@@ -92,4 +118,4 @@ def compile_model(model, generator, args) -> None:
     model.compile(optimizer=optimizer_of(args), loss_weights=weights,
                   model_points=generator.get_all_3d_model_points_array_for_loss(),
                   symmetric_loss=args.symmetric_loss, volume_weight=args.volume_weight,
-                  run_eagerly=bool(args.run_eagerly))
+                  pose_loss=args.pose_loss, run_eagerly=bool(args.run_eagerly))

@@ -24,6 +24,9 @@ BUILT_IN_RECIPE = {
     # The continuous 6D rotation form: axis-angle jumps at pi, which a network
     # trained from random weights has to straddle for half of the rotations.
     "rotation": "6d",
+    # The rotation's point loss at the true translation, the translation apart: in the original's
+    # joint loss the rotation gets no useful gradient while the translation is still far off.
+    "pose_loss": "disentangled",
     # The bunny, an asymmetric shape: the built-in object in the driller's slot (8),
     # a 2x2 lego brick, looks the same after a quarter turn about its studs, so its
     # pose is defined only up to that turn (it is scored with ADD-S).

@@ -45,6 +45,10 @@ from generators import registry
 from generators.keras_dataset import StepDataset
 
 EXIT_NAN = 3
+# Runs of at least this many steps trace the step once more before fit
+# (network.trace_training_step): the second trace costs about as much as the
+# first, and the faster steps repay it within this many steps on a CPU.
+TRACE_FIRST_MIN_STEPS = 100
 
 
 @dataclasses.dataclass
@@ -162,6 +166,14 @@ def _fit(model, data, validation_generator, args, callbacks, run_dir, initial_ep
     """Runs ``fit``; a NaN loss ends it with ``EXIT_NAN`` and a message naming the last good checkpoint."""
     # Progress replaces Keras's bar (which writes a line per step and colour codes into a log file).
     verbose = 0 if any(isinstance(callback, Progress) for callback in callbacks) else 1
+    remaining = (args.epochs - initial_epoch) * args.steps
+    if remaining >= TRACE_FIRST_MIN_STEPS and not args.run_eagerly and \
+            model.training.distribute_strategy.num_replicas_in_sync == 1:
+        print("Tracing the training step on one batch (the fast graph on a CPU; the weights are kept) ...",
+              flush=True)
+        start = time.monotonic()
+        network.trace_training_step(model, data[0])
+        print(f"Traced in {time.monotonic() - start:.1f} s.", flush=True)
     try:
         history = model.training.fit(
             data, epochs=args.epochs, initial_epoch=initial_epoch, verbose=verbose, callbacks=callbacks,
