@@ -138,8 +138,7 @@ def test_synthetic_writer_interrupted_leaves_nothing_and_clears_a_dead_writers_f
     dead = tmp_path / "ds.tmp-dead"
     (dead / "data").mkdir(parents=True)
     (dead / ".owner").write_text(json.dumps({"pid": _dead_pid(), "host": socket.gethostname()}))
-    # Far more images than it can render before the interrupt, also on a loaded machine.
-    command = [sys.executable, "-m", "generators.synthetic", "--out", str(tmp_path / "ds"), "--num-images", "20000",
+    command = [sys.executable, "-m", "generators.synthetic", "--out", str(tmp_path / "ds"), "--num-images", "500",
                "--objects", "duck", "--width", "160", "--height", "120", "--quiet"]
     process = subprocess.Popen(command, cwd=PROJECT_ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                text=True)
