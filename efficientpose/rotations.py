@@ -82,8 +82,14 @@ def six_d_to_matrix(six_d):
     b1 = _normalized(columns[..., 0:3])
     a2 = columns[..., 3:6]
     b2 = _normalized(a2 - tf.reduce_sum(b1 * a2, axis=-1, keepdims=True) * b1)
-    b3 = tf.linalg.cross(b1, b2)
-    return tf.stack([b1, b2, b3], axis=-1)
+    return tf.stack([b1, b2, _cross(b1, b2)], axis=-1)
+
+
+def _cross(a, b):
+    """a x b of (..., 3) tensors, written out: OpenVINO's converter has no rule for TensorFlow's Cross op."""
+    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
+    return tf.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], axis=-1)
 
 
 def matrix_to_axis_angle(matrix):
