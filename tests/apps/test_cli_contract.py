@@ -65,6 +65,12 @@ def bad(done, prog, *fragments, alone=True):
     return errors[0]
 
 
+def _ctrl_c_as_in_a_terminal():
+    """In the child: SIGINT's default action. A test suite started in the background of a
+    non-interactive shell inherits SIGINT ignored, and a child would then never see the Ctrl-C."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _dead_pid():
     process = subprocess.Popen([sys.executable, "-c", "pass"])
     process.wait()
@@ -141,7 +147,7 @@ def test_synthetic_writer_interrupted_leaves_nothing_and_clears_a_dead_writers_f
     command = [sys.executable, "-m", "generators.synthetic", "--out", str(tmp_path / "ds"), "--num-images", "500",
                "--objects", "duck", "--width", "160", "--height", "120", "--quiet"]
     process = subprocess.Popen(command, cwd=PROJECT_ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                               text=True)
+                               text=True, preexec_fn=_ctrl_c_as_in_a_terminal)
     try:
         deadline = time.time() + 60
         while not list(tmp_path.glob("ds.tmp-*/data/09/rgb/0001.png")) and time.time() < deadline:
@@ -246,7 +252,8 @@ def test_train_kill_leftovers_failed_resumes_and_ctrl_c(data, tmp_path, env):
 
     # Ctrl-C in the middle of a resumed run: exit 130, one line saying how to resume, config.json kept.
     process = subprocess.Popen([sys.executable, "train.py", "--resume", str(run_dir), "--epochs", "50"],
-                               cwd=PROJECT_ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                               cwd=PROJECT_ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               preexec_fn=_ctrl_c_as_in_a_terminal)
     try:
         for line in process.stdout:
             if line.startswith("Training epochs"):  # the epoch has begun, its step not yet ended
