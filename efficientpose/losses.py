@@ -284,9 +284,9 @@ class TransformationLoss(keras.losses.Loss):
     the target points, and the translation term adds ``|t_pred - t_true|``
     (mm). In the joint form a translation error much larger than the object
     turns the rotation's gradient into the mean of nearly parallel
-    per-point directions, which cancels over points centred on the origin,
-    so from random weights the rotation learns only after the translation
-    has; the split gives the rotation its full gradient from the first step.
+    per-point directions, which cancels over points centred on the origin;
+    the split gives the rotation its full gradient whatever the translation
+    error (docs/RESULTS.md says what each form reached in training).
     Both forms are 0 exactly at the true pose.
 
     Args:

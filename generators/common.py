@@ -367,9 +367,6 @@ class Generator:
             return inputs, targets, annotations_group
         return inputs, targets
 
-    def load_image_group(self, group):
-        return [self.load_image(i) for i in group]
-
     def load_readable_group(self, group):
         """Images and masks of ``group``, each unreadable one replaced by the next readable image.
 
@@ -383,33 +380,24 @@ class Generator:
             (images, masks, group): lists of the images and masks, and the
             indices actually used (``group`` with the replacements).
         """
-        images, masks, used = [], [], []
-        size = self.size()
-        for index in group:
-            for step in range(size):
-                candidate = (int(index) + step) % size
-                if candidate in self.unreadable:
-                    continue
-                try:
-                    image = self.load_image(candidate)
-                    mask = self.load_mask(candidate) if self.reads_masks() else None
-                except OSError as error:
-                    self.unreadable[candidate] = str(error)
-                    warnings.warn(f"{type(self).__name__}: skipped image {candidate}: {error} "
-                                  f"({len(self.unreadable)} of {size} images skipped so far; the next readable "
-                                  "image takes its place in its batches).", stacklevel=2)
-                    continue
-                break
-            else:
-                raise OSError(f"{type(self).__name__}: none of the {size} images can be read "
-                              f"(e.g. {next(iter(self.unreadable.values()))}).")
-            images.append(image)
-            masks.append(mask)
-            used.append(candidate)
-        return images, masks, used
+        loaded = [self._next_readable(int(index)) for index in group]
+        return [entry[1] for entry in loaded], [entry[2] for entry in loaded], [entry[0] for entry in loaded]
 
-    def load_mask_group(self, group):
-        return [self.load_mask(i) if self.reads_masks() else None for i in group]
+    def _next_readable(self, index):
+        """(index used, image, mask or None) of the first readable image from ``index`` on, wrapping around."""
+        size = self.size()
+        for candidate in ((index + step) % size for step in range(size)):
+            if candidate in self.unreadable:
+                continue
+            try:
+                return candidate, self.load_image(candidate), self.load_mask(candidate) if self.reads_masks() else None
+            except OSError as error:
+                self.unreadable[candidate] = str(error)
+                warnings.warn(f"{type(self).__name__}: skipped image {candidate}: {error} "
+                              f"({len(self.unreadable)} of {size} images skipped so far; the next readable "
+                              "image takes its place in its batches).", stacklevel=3)
+        raise OSError(f"{type(self).__name__}: none of the {size} images can be read "
+                      f"(e.g. {next(iter(self.unreadable.values()))}).")
 
     def reads_masks(self):
         """Whether a batch needs the masks (``load_mask``); a subclass may skip them (None)."""
