@@ -135,7 +135,8 @@ def size_errors(scale_pred, scale_true):
         scale_pred, scale_true: (N, 3) per-axis sizes relative to the class prior
             (unitless; the prior's size cancels out of both figures).
     Returns:
-        (mean over axes of |pred - true| / true * 100, prod(pred) / prod(true)).
+        (mean over axes of |pred - true| / true * 100, prod(|pred|) / prod(true)): a
+        negative predicted factor mirrors the object, and its box keeps the volume of |pred|.
     """
     scale_pred, scale_true = np.asarray(scale_pred, np.float64), np.asarray(scale_true, np.float64)
     if scale_pred.shape != scale_true.shape or scale_pred.shape[-1:] != (3,):
@@ -143,7 +144,7 @@ def size_errors(scale_pred, scale_true):
     if np.any(scale_true <= 0):
         raise ValueError("true scales must be > 0.")
     error = np.mean(np.abs(scale_pred - scale_true) / scale_true, axis=-1) * 100.0
-    return error, np.prod(scale_pred, axis=-1) / np.prod(scale_true, axis=-1)
+    return error, np.prod(np.abs(scale_pred), axis=-1) / np.prod(scale_true, axis=-1)
 
 
 def _accuracy(errors, bound, num_annotations):

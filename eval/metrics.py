@@ -80,11 +80,16 @@ def _as_vectors(vector, name, count, batched, what="translation"):
     return array
 
 
-def _as_scales(scale, name, count, batched):
+def _as_scales(scale, name, count, batched, positive=True):
+    """Per-axis factors (M, 3); ``positive``: the ground truth's, a size, must be > 0.
+
+    A predicted factor need only be finite: a network can predict 0 or a negative
+    size (a flattened or mirrored object), which is a poor pose to score, not bad input.
+    """
     if scale is None:
         return None
     array = _as_vectors(scale, name, count, batched, what="per-axis scale (3 values)")
-    if np.any(array <= 0):
+    if positive and np.any(array <= 0):
         raise ValueError(f"{name} must be positive per-axis factors, got {array[array <= 0][:3]}.")
     return array
 
@@ -99,7 +104,7 @@ def _pose_batch(R_pred, t_pred, R_gt, t_gt, scale, scale_gt):
     count = R_p.shape[0]
     t_p = _as_vectors(t_pred, "t_pred", count, batched)
     t_g = _as_vectors(t_gt, "t_gt", count, batched)
-    s_p = _as_scales(scale, "scale", count, batched)
+    s_p = _as_scales(scale, "scale", count, batched, positive=False)
     s_g = _as_scales(scale_gt, "scale_gt", count, batched)
     return R_p, t_p, R_g, t_g, s_p, s_g, batched
 

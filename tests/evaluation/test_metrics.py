@@ -144,6 +144,21 @@ def test_scale_multiplies_predicted_points_before_rotation():
         K[0, 0] * 2.0 / 100.0 / 2)
 
 
+def test_a_predicted_scale_of_zero_or_below_is_scored_and_a_true_one_refused():
+    # A scale subnet with a linear output can predict a negative size: the object mirrored
+    # along that axis, a poor pose that an evaluation during training must score, not refuse.
+    points = np.array([[1.0, 0.0, 0.0], [0.0, 2.0, 0.0]])
+    t = np.array([0.0, 0.0, 100.0])
+    # (1,0,0) -> (-1,0,0) moves by 2; (0,2,0) stays: mean 1.
+    assert add(np.eye(3), t, np.eye(3), t, points, scale=[-1.0, 1.0, 1.0]) == pytest.approx(1.0)
+    # Flattened along x: (1,0,0) -> (0,0,0) moves by 1; mean 0.5.
+    assert add(np.eye(3), t, np.eye(3), t, points, scale=[0.0, 1.0, 1.0]) == pytest.approx(0.5)
+    with pytest.raises(ValueError, match="scale_gt must be positive"):
+        add(np.eye(3), t, np.eye(3), t, points, scale_gt=[-1.0, 1.0, 1.0])
+    with pytest.raises(ValueError, match="scale must be finite"):
+        add(np.eye(3), t, np.eye(3), t, points, scale=[np.nan, 1.0, 1.0])
+
+
 def test_axis_angle_round_trip_and_cv2_agreement():
     rng = np.random.default_rng(4)
     vectors = rng.normal(size=(10, 3))
@@ -173,7 +188,7 @@ def test_bad_inputs_raise_with_what_was_expected():
     with pytest.raises(ValueError, match="same shape"):
         add(np.stack([R, R]), np.stack([t, t]), R, t, cube_corners())
     with pytest.raises(ValueError, match="positive"):
-        add(R, t, R, t, cube_corners(), scale=[1.0, 0.0, 1.0])
+        add(R, t, R, t, cube_corners(), scale_gt=[1.0, 0.0, 1.0])
     with pytest.raises(ValueError, match="camera_matrix"):
         projection_error_2d(R, t, R, t, cube_corners(), np.eye(2))
     with pytest.raises(ValueError, match="axis_angle"):

@@ -14,6 +14,12 @@ def test_size_error_is_the_mean_relative_axis_error_in_percent_and_the_volume_ra
     np.testing.assert_allclose(ratio, [1.1 * 0.9, 0.125 / 0.125])
 
 
+def test_a_negative_predicted_size_keeps_the_volume_of_its_magnitude():
+    error, ratio = size_errors([[-1.0, 0.5, 1.0]], [[1.0, 1.0, 1.0]])
+    np.testing.assert_allclose(error, [(200 + 50 + 0) / 3])
+    np.testing.assert_allclose(ratio, [0.5])
+
+
 def test_size_errors_refuse_bad_shapes_and_non_positive_true_sizes():
     with pytest.raises(ValueError, match=r"\(N, 3\)"):
         size_errors([[1.0, 1.0]], [[1.0, 1.0]])
