@@ -322,9 +322,14 @@ class Generator:
         start = (index % len(self)) * self.batch_size
         return [int(order[k % self.size()]) for k in range(start, start + self.batch_size)]
 
-    def augmentation_rng(self, epoch, index):
-        """The random generator of batch ``index`` of pass ``epoch``: the same in any worker."""
-        return np.random.default_rng((self.seed, 1, epoch, index % len(self)))
+    def augmentation_rng(self, epoch, index, part=None):
+        """The random generator of batch ``index`` of pass ``epoch``: the same in any worker.
+
+        ``part``: which slice of the batch a replica loads (None: the whole batch); each slice
+        draws its own augmentations.
+        """
+        key = (self.seed, 1, epoch, index % len(self))
+        return np.random.default_rng(key if part is None else key + (int(part),))
 
     def batch_indices(self, index):
         """Image indices of batch ``index`` in the current epoch."""

@@ -45,10 +45,25 @@ class StepDataset(keras.utils.PyDataset):
         return order
 
     def __getitem__(self, index):
-        data_pass, batch = divmod(self.epoch * self.steps + int(index), len(self.generator))
+        return self.batch(self.epoch * self.steps + int(index))
+
+    def batch(self, step, part=0, parts=1):
+        """Global batch ``step`` of the stream (counted from the stream's start, epoch 0), or the
+        ``part``-th of its ``parts`` equal slices: one replica's share under a multi-worker
+        strategy, whose workers each load only their own images.
+
+        Returns ``(inputs, targets)``; each array's first axis is ``batch_size // parts``.
+        """
+        if self.generator.batch_size % parts:
+            raise ValueError(f"a batch of {self.generator.batch_size} images does not cut into {parts} equal "
+                             "slices: the batch size must be a multiple of the number of replicas")
+        if not 0 <= part < parts:
+            raise ValueError(f"part must be one of 0..{parts - 1}, got {part}")
+        data_pass, batch = divmod(int(step), len(self.generator))
         group = self.generator.batch_group(self._order(data_pass), batch)
-        rng = self.generator.augmentation_rng(data_pass, batch)
-        inputs, targets = self.generator.compute_inputs_targets(group, rng=rng)
+        size = len(group) // parts
+        rng = self.generator.augmentation_rng(data_pass, batch, part=None if parts == 1 else part)
+        inputs, targets = self.generator.compute_inputs_targets(group[part * size:(part + 1) * size], rng=rng)
         return tuple(inputs), targets
 
     def on_epoch_end(self):

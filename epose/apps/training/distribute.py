@@ -11,15 +11,72 @@ import tensorflow as tf
 STRATEGIES = ("none", "mirrored", "multi_worker")
 
 
+class MultiWorkerMirroredStrategy(tf.distribute.MultiWorkerMirroredStrategy):
+    """``tf.distribute.MultiWorkerMirroredStrategy`` whose ``reduce`` takes what Keras's ``fit`` gives it.
+
+    Across several workers, TensorFlow's collective reduce takes one tensor at a time and
+    reduces within a replica along ``axis``; Keras's ``fit`` gives it a whole distributed batch
+    (a nest) before the first step, and the scalar logs of every step with ``axis=0``. Here
+    the leaves of a nest are reduced one by one, in the same order on every worker, and a
+    scalar (which has no axis) only across the replicas.
+    """
+
+    def reduce(self, reduce_op, value, axis=None):
+        def reduce_leaf(leaf):
+            local = self.experimental_local_results(leaf)[0]
+            scalar = getattr(local, "shape", None) is not None and local.shape.rank == 0
+            return super(MultiWorkerMirroredStrategy, self).reduce(reduce_op, leaf, None if scalar else axis)
+
+        return tf.nest.map_structure(reduce_leaf, value)
+
+
 def create_strategy(name):
     """The tf.distribute strategy of ``--strategy`` (one of ``STRATEGIES``; the default strategy for "none")."""
     if name == "mirrored":
         return tf.distribute.MirroredStrategy()
     if name == "multi_worker":
-        return tf.distribute.MultiWorkerMirroredStrategy()
+        return MultiWorkerMirroredStrategy()
     if name == "none":
         return tf.distribute.get_strategy()
     raise ValueError(f"--strategy must be one of {STRATEGIES}, got {name!r}")
+
+
+def sharded_batches(strategy, stream, first_step=0):
+    """The training stream of a multi-worker run, each worker loading only its replicas' images.
+
+    Global batch ``g`` of ``stream`` (a ``generators.keras_dataset.StepDataset``
+    whose generator's batch size is the global batch) is cut into one equal
+    slice per replica of the whole cluster; a worker's input pipeline yields
+    the slices of its own replicas, in replica order. Every worker walks the
+    same seeded stream, so the replicas of one step see disjoint images and
+    together the batch a single process would train on.
+
+    Args:
+        strategy: a ``tf.distribute`` strategy (``MultiWorkerMirroredStrategy``).
+        stream: ``StepDataset``.
+        first_step: the global batch the stream starts at (``initial_epoch * steps`` on resume).
+    Returns:
+        ``tf.distribute.DistributedDataset``, endless; ``fit`` takes it with ``steps_per_epoch``.
+    """
+    replicas = strategy.num_replicas_in_sync
+
+    def pipeline(context):
+        local = replicas // context.num_input_pipelines
+        mine = [context.input_pipeline_id * local + k for k in range(local)]
+        inputs, targets = stream.batch(first_step, mine[0], replicas)
+        signature = tf.nest.map_structure(lambda array: tf.TensorSpec(array.shape, array.dtype),
+                                          (inputs, targets))
+
+        def slices():
+            step = first_step
+            while True:
+                for replica in mine:
+                    yield stream.batch(step, replica, replicas)
+                step += 1
+
+        return tf.data.Dataset.from_generator(slices, output_signature=signature).prefetch(len(mine))
+
+    return strategy.distribute_datasets_from_function(pipeline)
 
 
 def is_chief() -> bool:

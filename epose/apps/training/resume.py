@@ -51,11 +51,13 @@ def resumed_arguments(args, parser) -> argparse.Namespace:
     return argparse.Namespace(**merged)
 
 
-def prepare_run_folder(args):
+def prepare_run_folder(args, writer=True):
     """(run folder, resume state or None); raises ``BadInput`` if a new run's folder is taken.
 
     A new run goes to ``--snapshot-path`` / the dataset's run name
-    (``object_NN``, ``occlusion``, ...).
+    (``object_NN``, ``occlusion``, ...). A process that does not write the
+    folder (``writer`` False: a multi-worker task other than the chief) takes
+    it as it is, since the chief may have begun writing it.
     """
     if args.resume is not None:
         run_dir = pathlib.Path(args.resume)
@@ -66,7 +68,7 @@ def prepare_run_folder(args):
             print(f"{run_dir} has no finished epoch yet (no {CHECKPOINT_DIR}/{STATE_FILE}); starting it from epoch 1.")
         return run_dir, state
     run_dir = pathlib.Path(args.snapshot_path) / dataset_entry(args.dataset_type).run_name(args)
-    if (run_dir / CONFIG_FILE).exists():
+    if writer and (run_dir / CONFIG_FILE).exists():
         raise BadInput(f"{run_dir} already holds a run; continue it with --resume {run_dir} "
                        "or choose another --snapshot-path")
     return run_dir, None
@@ -89,7 +91,7 @@ def locked_run_folder(args, write=True):
             PID), the folder cannot be written, or a new run's folder is taken.
     """
     if not write:
-        yield prepare_run_folder(args)
+        yield prepare_run_folder(args, writer=False)
         return
     if args.resume is not None:
         run_dir = pathlib.Path(args.resume)

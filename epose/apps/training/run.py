@@ -36,7 +36,7 @@ from epose.apps.runs import CHECKPOINT_DIR, CONFIG_FILE, RUN_FORMAT, RUN_VERSION
 from epose.apps.training import network
 from epose.apps.training.callbacks import HISTORY_FILE, NaNLossError, Progress, create_callbacks, monitors
 from epose.apps.training.cli import ORIGINAL_STEPS, parse_args
-from epose.apps.training.distribute import create_strategy, is_chief, set_precision
+from epose.apps.training.distribute import create_strategy, is_chief, set_precision, sharded_batches
 from epose.apps.training.recipe import warmup_steps
 from epose.apps.training.resume import locked_run_folder, restore_checkpoint
 from epose.core.cli import EXIT_BAD_INPUT, EXIT_OK, Interrupted
@@ -177,6 +177,8 @@ def _fit(model, data, validation_generator, args, callbacks, run_dir, initial_ep
     try:
         history = model.training.fit(
             data, epochs=args.epochs, initial_epoch=initial_epoch, verbose=verbose, callbacks=callbacks,
+            # A PyDataset knows its length; the sharded multi-worker stream is endless.
+            steps_per_epoch=None if isinstance(data, StepDataset) else args.steps,
             validation_data=validation_generator if args.compute_val_loss else None,
         )
     except NaNLossError as error:
@@ -250,8 +252,11 @@ def _train(args, run_dir, state, extra_callbacks) -> TrainResult:
     if initial_epoch >= args.epochs:
         print(f"{run_dir} finished {initial_epoch} epochs already (--epochs {args.epochs}); nothing to do.")
         return TrainResult(EXIT_OK, run_dir, model, {}, initial_epoch)
-    data = StepDataset(train_generator, args.steps, epoch=initial_epoch, workers=max(args.workers, 1),
-                       use_multiprocessing=args.multiprocessing, max_queue_size=args.max_queue_size)
+    if args.strategy == "multi_worker":
+        data = sharded_batches(strategy, StepDataset(train_generator, args.steps), initial_epoch * args.steps)
+    else:
+        data = StepDataset(train_generator, args.steps, epoch=initial_epoch, workers=max(args.workers, 1),
+                           use_multiprocessing=args.multiprocessing, max_queue_size=args.max_queue_size)
     return _fit(model, data, validation_generator, args, callbacks, run_dir, initial_epoch)
 
 
