@@ -21,12 +21,14 @@ import pathlib
 import sys
 
 from epose.apps.calibration import DEFAULT_CALIBRATION_IMAGES, calibration_batches
-from epose.apps.export_format import DEFAULT_NMS, FORMATS, NMS_MODES, PRECISION_FORMATS, PRECISIONS
+from epose.apps.export_format import DEFAULT_NMS, EXTENSIONS, FORMATS, NMS_MODES, PRECISION_FORMATS, PRECISIONS
 from epose.apps.export_graph import export_metadata, group_norm_specs, serving_graph
 from epose.apps.export_openvino import DEFAULT_GRAPH_FORM, GRAPH_FORMS, check_precision
 from epose.apps.export_writers import write_onnx, write_openvino, write_savedmodel, write_tflite
+from epose.apps.cli_contract import run_cli
 from epose.apps.predictor import load_keras, add_model_arguments
 from epose.apps.runs import BadInput, class_names
+from epose.core.cli import check_output_file, check_output_folder, positive_int
 
 
 def _check_modes(fmt, nms, precision="f32", graph_form=DEFAULT_GRAPH_FORM):
@@ -100,10 +102,12 @@ def export_model(model, fmt, output, nms=None, batch_size=None, precision="f32",
 
 # === CLI ===
 
+PROG = "python -m efficientpose.export"
+
 
 def parse_args(argv):
     parser = argparse.ArgumentParser(
-        prog="python -m efficientpose.export",
+        prog=PROG,
         description="Exports an EfficientPose / ePose prediction model to SavedModel, ONNX, TFLite or OpenVINO IR.",
     )
     add_model_arguments(parser)
@@ -112,7 +116,7 @@ def parse_args(argv):
                         help="SavedModel folder, .onnx or .tflite file, or OpenVINO .xml (its .bin beside it)")
     parser.add_argument("--nms", choices=NMS_MODES, default=None,
                         help="NMS in the graph or in numpy at load time (default: graph, numpy for tflite)")
-    parser.add_argument("--batch-size", type=int, default=None,
+    parser.add_argument("--batch-size", type=positive_int, default=None,
                         help="fixed batch size (default: dynamic; tflite always 1)")
     openvino = parser.add_argument_group("OpenVINO (--format openvino)")
     openvino.add_argument("--precision", choices=PRECISIONS, default="f32",
@@ -154,21 +158,34 @@ def _calibration(args, model):
 
 
 def main(argv=None):
-    """CLI entry; returns the exit code (2 on bad input)."""
+    """CLI entry; returns the exit code: 0, 2 with one message for bad input, 130 on Ctrl-C."""
     try:
         args = parse_args(argv)
-    except SystemExit as error:
+    except SystemExit as error:  # argparse's own message is printed already
         return int(error.code or 0)
+    return run_cli(_export, args, prog=PROG)
+
+
+def _export(args) -> int:
     try:
         nms = _check_flags(args)
-        model, _, extra = load_keras(args)
-        path = export_model(model, args.format, args.output, nms=nms, batch_size=args.batch_size,
-                            precision=args.precision, calibration=_calibration(args, model),
-                            class_names=class_names(extra), graph_form=args.openvino_graph,
-                            int8_ignore=args.int8_ignore)
-    except (BadInput, FileNotFoundError, ValueError, KeyError) as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
+    except ValueError as error:  # options that cannot go together
+        raise BadInput(str(error)) from None
+    # Before the model loads and converts, which can take minutes.
+    if args.format == "savedmodel":
+        check_output_folder(args.output, "--output")
+    else:
+        ending = EXTENSIONS[args.format]
+        if pathlib.Path(args.output).suffix.lower() != ending:
+            # ExportedModel and inference.py tell the format by the ending.
+            raise BadInput(f"--output {args.output}: a {args.format} export is a {ending} file; "
+                           f"name it {pathlib.Path(args.output).with_suffix(ending)}")
+        check_output_file(args.output, "--output", example=f"model{ending}")
+    model, _, extra = load_keras(args)
+    path = export_model(model, args.format, args.output, nms=nms, batch_size=args.batch_size,
+                        precision=args.precision, calibration=_calibration(args, model),
+                        class_names=class_names(extra), graph_form=args.openvino_graph,
+                        int8_ignore=args.int8_ignore)
     where = "NMS in the graph" if nms == "graph" else "NMS in numpy at load time"
     precision = "" if args.format != "openvino" else f", {args.precision}"
     print(f"Exported {args.format} ({where}{precision}) to {path}")

@@ -16,6 +16,8 @@ from __future__ import annotations
 import pathlib
 
 FORMATS = ("savedmodel", "onnx", "tflite", "openvino")
+# The file name ending of each file format (a SavedModel is a folder).
+EXTENSIONS = {"onnx": ".onnx", "tflite": ".tflite", "openvino": ".xml"}
 NMS_MODES = ("graph", "numpy")
 # TFLite's interpreter cannot run the batched NMS loop (its WHILE op fails to
 # invoke), so a TFLite export ends before the detection filter.
@@ -34,12 +36,9 @@ def detect_format(path) -> str:
     path = pathlib.Path(path)
     if path.is_dir() and (path / "saved_model.pb").is_file():
         return "savedmodel"
-    if path.suffix.lower() == ".onnx":
-        return "onnx"
-    if path.suffix.lower() == ".tflite":
-        return "tflite"
-    if path.suffix.lower() == ".xml":
-        return "openvino"
+    for fmt, ending in EXTENSIONS.items():
+        if path.suffix.lower() == ending:
+            return fmt
     raise ValueError(
         f"Cannot tell the export format of {str(path)!r}: expected a SavedModel folder "
         "(with saved_model.pb), a '.onnx' file, a '.tflite' file or an OpenVINO IR '.xml' file."

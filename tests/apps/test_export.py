@@ -154,6 +154,24 @@ def test_bad_export_input(tmp_path, capsys):
                         "--format", "onnx", "--output", str(tmp_path / "m.onnx")]) == 2
     assert "do not exist" in capsys.readouterr().err
     assert export.main(["--weights", str(tmp_path / "none.h5"), "--format", "pb", "--output", "x"]) == 2
+    capsys.readouterr()
+    # Outputs are checked before the model loads: the weights need not exist for these.
+    taken = tmp_path / "a_file"
+    taken.write_text("keep")
+    cases = [(["--format", "onnx", "--output", str(taken / "m.onnx")], "is a file, not a folder"),
+             (["--format", "savedmodel", "--output", str(taken)], "is a file; give a folder"),
+             (["--format", "onnx", "--output", str(tmp_path / "m.txt")], "is a .onnx file; name it"),
+             (["--format", "tflite", "--nms", "graph", "--output", str(tmp_path / "m.tflite")],
+              "TFLite cannot run the in-graph NMS")]
+    for flags, message in cases:
+        assert export.main(["--weights", str(tmp_path / "none.h5"), "--phi", "0", *flags]) == 2, flags
+        err = capsys.readouterr().err
+        assert err.startswith("python -m efficientpose.export: error: ") and message in err, err
+        assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    with pytest.raises(SystemExit):
+        export.parse_args(["--weights", "w.h5", "--format", "onnx", "--output", "m.onnx", "--batch-size", "0"])
+    assert "expected an integer >= 1, got 0" in capsys.readouterr().err
+    assert taken.read_text() == "keep"
     with pytest.raises(ValueError, match="Cannot tell the export format"):
         ExportedModel(tmp_path)
     with pytest.raises(ValueError, match="Unknown export format"):
