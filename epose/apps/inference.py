@@ -304,7 +304,8 @@ def run(predictor, frames, total, camera, output_dir, class_names, cubes, score_
         "seconds": round(time.perf_counter() - start, 3),
         "interrupted": interrupted,
     }
-    report = {"model": predictor.description, "score_threshold": score_threshold, "summary": summary,
+    used = score_threshold if score_threshold is not None else predictor.score_threshold
+    report = {"model": predictor.description, "score_threshold": used, "summary": summary,
               "images": images}
     path = write_atomically(output_dir / PREDICTIONS_FILE, json.dumps(report, indent=1, allow_nan=False))
     summary["predictions"] = str(path)

@@ -69,6 +69,8 @@ class Predictor:
         translation_scale_norm: float. Divisor of the translation units (1000 for mm).
         class_names: {class id: name} from the configuration file, or {}.
         description: str.
+        score_threshold: float or None (unknown). The lowest class score ``predict`` returns:
+            the detection filter's threshold.
     """
 
     predict: object
@@ -77,16 +79,19 @@ class Predictor:
     translation_scale_norm: float = ModelConfig.translation_scale_norm
     class_names: dict = dataclasses.field(default_factory=dict)
     description: str = ""
+    score_threshold: float | None = None
 
 
 def _export_predictor(args):
     model = ExportedModel(args.weights, score_threshold=args.score_threshold, spin=not args.no_spin)
     cfg = model.config
+    threshold = args.score_threshold if args.score_threshold is not None else \
+        model.filter_config.get("score_threshold")
+    common = dict(class_names=model.class_names, description=f"{model.format} export {args.weights}",
+                  score_threshold=None if threshold is None else float(threshold))
     if cfg is None:
-        return Predictor(model.predict, model.image_size, int(args.num_classes or 1), class_names=model.class_names,
-                         description=f"{model.format} export {args.weights}")
-    return Predictor(model.predict, model.image_size, cfg.num_classes, cfg.translation_scale_norm,
-                     model.class_names, description=f"{model.format} export {args.weights}")
+        return Predictor(model.predict, model.image_size, int(args.num_classes or 1), **common)
+    return Predictor(model.predict, model.image_size, cfg.num_classes, cfg.translation_scale_norm, **common)
 
 
 def load_predictor(args):
@@ -99,7 +104,8 @@ def load_predictor(args):
     cfg = model.config
     return Predictor(model.predict_detections, cfg.image_size, cfg.num_classes, cfg.translation_scale_norm,
                      class_names(extra),
-                     description=f"Keras phi {cfg.phi}, {cfg.num_classes} classes, weights {weights}")
+                     description=f"Keras phi {cfg.phi}, {cfg.num_classes} classes, weights {weights}",
+                     score_threshold=float(cfg.score_threshold))
 
 
 def predict_frame(predictor, image_rgb, camera_matrix, score_threshold=None):

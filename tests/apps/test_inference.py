@@ -59,6 +59,8 @@ def test_cli_smoke_json(flag_run, run_folder, images):
     assert [entry["image"] for entry in report["images"]] == ["0000.png", "0001.png", "0002.png"]
     assert report["summary"]["detections"] > 0
     model = run_folder[1]
+    # No --score-threshold: the model's own threshold is the one recorded.
+    assert report["score_threshold"] == pytest.approx(model.config.score_threshold) == pytest.approx(0.3)
     for entry, path in zip(report["images"], images[1]):
         assert (out / entry["image"]).is_file()
         image = cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)
