@@ -9,6 +9,9 @@ from epose.core.config import PHI_TABLE
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
+# (x / 255 - mean) / std as one multiply-add per value: x * _GAIN + _OFFSET.
+_GAIN = (1.0 / (255.0 * np.asarray(IMAGENET_STD))).astype(np.float32)
+_OFFSET = (-np.asarray(IMAGENET_MEAN) / np.asarray(IMAGENET_STD)).astype(np.float32)
 
 
 def input_size_for_phi(phi: int) -> int:
@@ -48,12 +51,13 @@ def preprocess_image(image_rgb, phi=0, image_size=None):
     else:
         scale = size / width
         resized_height, resized_width = int(height * scale), size
-    resized = cv2.resize(image, (resized_width, resized_height)).astype(np.float32)
-    resized /= 255.0
-    resized -= np.asarray(IMAGENET_MEAN, dtype=np.float32)
-    resized /= np.asarray(IMAGENET_STD, dtype=np.float32)
-    padded = np.pad(resized, [(0, size - resized_height), (0, size - resized_width), (0, 0)])
-    return padded.astype(np.float32), scale
+    resized = cv2.resize(image, (resized_width, resized_height))
+    # Normalised straight into the padded input: no intermediate float image, no copy for the padding.
+    padded = np.zeros((size, size, 3), np.float32)
+    content = padded[:resized_height, :resized_width]
+    np.multiply(resized, _GAIN, out=content, casting="unsafe")
+    content += _OFFSET
+    return padded, scale
 
 
 def camera_parameters(camera_matrix, scale, translation_scale_norm=1000.0):

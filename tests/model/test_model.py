@@ -264,6 +264,22 @@ def test_preprocess_image_pads_and_scales():
                                [500, 510, 60, 30, 1000, 128 / 120], rtol=1e-6)
 
 
+@pytest.mark.parametrize("shape, dtype", [((480, 640, 3), np.uint8), ((97, 41, 3), np.uint8), ((50, 70, 3), np.float64)])
+def test_preprocess_image_is_the_originals_resize_then_normalisation(shape, dtype):
+    import cv2
+
+    image = np.random.default_rng(1).uniform(0, 255, shape).astype(dtype)
+    network_input, scale = ep.preprocess_image(image, 0, image_size=128)
+    height, width = shape[:2]
+    # The original: cv2 bilinear resize of the longer side, then / 255, - mean, / std, zero padding.
+    size = (128, int(width * 128 / height)) if height > width else (int(height * 128 / width), 128)
+    expected = cv2.resize(image, size[::-1]).astype(np.float32) / 255.0
+    expected = (expected - np.float32([0.485, 0.456, 0.406])) / np.float32([0.229, 0.224, 0.225])
+    assert network_input.dtype == np.float32 and scale == pytest.approx(128 / max(height, width))
+    np.testing.assert_allclose(network_input[:size[0], :size[1]], expected, rtol=0, atol=2e-6)
+    assert not network_input[size[0]:].any() and not network_input[:, size[1]:].any()
+
+
 @pytest.mark.slow
 def test_outputs_stay_float32_under_mixed_precision():
     keras.mixed_precision.set_global_policy("mixed_float16")
