@@ -17,6 +17,7 @@ run keeps its last good checkpoint and loses at most the epoch in progress.
 
 from __future__ import annotations
 
+import csv
 import importlib.util
 import json
 import math
@@ -355,6 +356,37 @@ class BestCheckpoint(keras.callbacks.Callback):
         print(f"\nEpoch {epoch + 1}: {self.monitor} {what}" + (f", saved {self.path}" if self.enabled else ""))
 
 
+class HistoryCSV(keras.callbacks.CSVLogger):
+    """``history.csv``: one row per epoch, one column per log key of the run.
+
+    Keras's CSVLogger adds a ``val_`` column for every key when the first
+    epoch's logs hold none, which, in a run without validation data, stay
+    ``NA`` for ever. Here the columns are the keys the logs have; a resumed
+    run appending to an existing file keeps that file's columns, so that its
+    rows stay under their header.
+    """
+
+    def on_train_begin(self, logs=None):
+        columns = _csv_columns(self.filename, self.sep) if self.append else None
+        super().on_train_begin(logs)
+        self.keys = columns
+
+    def on_epoch_end(self, epoch, logs=None):
+        if self.keys is None and logs:
+            self.keys = sorted(logs)
+        super().on_epoch_end(epoch, logs)
+
+
+def _csv_columns(path, separator=","):
+    """The columns (without ``epoch``) of the CSV file's header, or None if it has none."""
+    try:
+        with open(path, encoding="utf-8", newline="") as handle:
+            header = next(csv.reader(handle, delimiter=separator), [])
+    except FileNotFoundError:
+        return None
+    return [column for column in header if column != "epoch"] or None
+
+
 class ResumableReduceLROnPlateau(keras.callbacks.ReduceLROnPlateau):
     """ReduceLROnPlateau whose counters can be restored after ``on_train_begin`` resets them."""
 
@@ -518,7 +550,7 @@ def create_callbacks(model, validation_generator, args, run_dir, config, state, 
     # A schedule sets the rate itself; the plateau then only keeps its state for resume.
     callbacks += [best, plateau] if args.lr_schedule == "plateau" else [best]
     if write_files:
-        callbacks.append(keras.callbacks.CSVLogger(str(run_dir / HISTORY_FILE), append=state is not None))
+        callbacks.append(HistoryCSV(str(run_dir / HISTORY_FILE), append=state is not None))
     callbacks.append(ResumeCheckpoint(run_dir, best, plateau, write=write_files,
                                       config=config if write_config else None))
     return callbacks
