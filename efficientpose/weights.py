@@ -33,7 +33,15 @@ _ALIASES = {"depthwise_kernel": "kernel"}
 
 
 class WeightsMismatchError(ValueError):
-    """Raised when a weights file does not fit the model (another phi or class count)."""
+    """Raised when a weights file does not fit the model (another phi or class count).
+
+    Attributes:
+        mismatches: list of (layer, shapes in the file, shapes in the model).
+    """
+
+    def __init__(self, message, mismatches=()):
+        super().__init__(message)
+        self.mismatches = list(mismatches)
 
 
 @dataclasses.dataclass
@@ -207,7 +215,8 @@ def _assign(keras_model, layers, path, skip_mismatch):
             f"Weights file {path!r} does not fit this model: {len(mismatches)} layers differ in shape "
             f"(another class count or phi?):\n{details}\n"
             "Build the model with the file's configuration, or pass skip_mismatch=True to load "
-            "the layers that fit and leave the others initialised."
+            "the layers that fit and leave the others initialised.",
+            mismatches,
         )
     if not assignments:
         raise ValueError(

@@ -180,13 +180,21 @@ def load_model(weights, config_path=None, **overrides):
     """
     # As in load_run_model: TensorFlow only when a model is built.
     from efficientpose.model import build_from_config
-    from efficientpose.weights import load_weights
+    from efficientpose.weights import WeightsMismatchError, load_weights
 
     path, found_config = resolve_weights(weights)
     cfg, whole = model_config(config_path or found_config, **overrides)
     model = build_from_config(cfg)
     try:
         load_weights(model, path, verbose=False)
+    except WeightsMismatchError as error:
+        label, in_file, in_model = error.mismatches[0]
+        raise BadInput(
+            f"--weights {path} does not fit the model built (phi {cfg.phi}, {cfg.num_classes} classes, "
+            f"scale_subnet={cfg.scale_subnet}, norm={cfg.norm}): {len(error.mismatches)} layers differ in shape, "
+            f"e.g. {label}: file {in_file} vs model {in_model}; give the options the file was trained with "
+            "(--phi, --num-classes, --scale-subnet, --norm), or its run folder, whose config.json has them"
+        ) from error
     except (FileNotFoundError, ValueError) as error:
         raise BadInput(f"--weights {path}: {error}") from error
     return model, path, whole

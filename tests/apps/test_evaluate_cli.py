@@ -62,7 +62,10 @@ def test_kitti_evaluation_reports_3d_ap(tmp_path):
     (["--weights", "nope.h5", "linemod"], "do not exist"),
     (["--weights", "{weights}", "linemod", "{missing}"], "does not exist"),
     (["--weights", "{weights}", "--phi", "1", "--image-size", "128", "linemod", "{root}", "--object-id", "1"],
-     "does not fit"),
+     "does not fit the model built (phi 1"),
+    # The way out that a command line has (the library's skip_mismatch=True is no option here).
+    (["--weights", "{weights}", "--phi", "1", "--image-size", "128", "linemod", "{root}", "--object-id", "1"],
+     "give the options the file was trained with (--phi, --num-classes, --scale-subnet, --norm), or its run folder"),
     (["--weights", "{weights}", "--image-size", "128", "linemod", "{root}", "--object-id", "4"], "4"),
 ])
 def test_bad_input_exits_2(argv, message, linemod_root, tmp_path, capsys):
