@@ -123,7 +123,12 @@ def _parser():
 
     from epose.apps.calibration import DEFAULT_CALIBRATION_IMAGES
 
-    parser = argparse.ArgumentParser(prog="python benchmark.py precision", add_help=False)
+    parser = argparse.ArgumentParser(
+        prog="python benchmark.py precision", add_help=False,
+        usage="python benchmark.py precision [options below] EVALUATE_OPTIONS (evaluate.py's: --weights, "
+              "the dataset, --max-images, ...)",
+        description="Exports the model to OpenVINO in each precision and compares held-out ADD(-S), "
+                    "translation and rotation errors, and the detections, with f32's.")
     parser.add_argument("--precisions", default=",".join(PRECISIONS), help=f"comma-separated subset of {PRECISIONS}")
     parser.add_argument("--calibration-data", default=None,
                         help="int8: Linemod-layout root or folder of images (default: the dataset's train split)")
@@ -148,7 +153,12 @@ def run(argv=None) -> dict:
     from generators import registry
 
     parser = _parser()
-    args, rest = parser.parse_known_args(sys.argv[1:] if argv is None else argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if {"-h", "--help"} & set(argv):
+        print(parser.format_help() + "\nevaluate.py's options, which follow:\n")
+        evaluate_cli.build_parser().print_help()
+        raise SystemExit(0)
+    args, rest = parser.parse_known_args(argv)
     precisions = [p for p in args.precisions.split(",") if p]
     if sorted(set(precisions) - set(PRECISIONS)) or "f32" not in precisions:
         parser.error(f"--precisions must hold f32 (the reference) and only {PRECISIONS}, got {args.precisions!r}")
@@ -202,8 +212,9 @@ def main(argv=None):
         print(f"error: {error}", file=sys.stderr)
         return 2
     print("\n".join(format_table(results)))
-    with open(path, "w", encoding="utf-8") as handle:
-        json.dump(results, handle, indent=2, default=float)
+    from epose.core.files import write_atomically
+
+    write_atomically(path, json.dumps(results, indent=2, default=float))
     print(f"Written to {path}")
     return 0
 

@@ -41,3 +41,16 @@ def test_table_lists_skipped_precisions():
                                          "bf16": {"skipped": "no BF16"}}})
     assert lines[1].split()[:4] == ["f32", "0.5000", "12.0000", "3.0000"]
     assert lines[2] == "bf16       skipped: no BF16"
+
+
+def test_help_shows_this_benchmarks_options_then_evaluates(capsys):
+    import pytest
+
+    from benchmarks.bench_precision import main
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["-h"])
+    assert exit_.value.code == 0
+    out = capsys.readouterr().out
+    assert out.index("--precisions") < out.index("--int8-ignore") < out.index("evaluate.py's options")
+    assert "--max-images" in out.split("evaluate.py's options")[1]
