@@ -1,4 +1,4 @@
-"""Image and camera preprocessing, exactly as the original EfficientPose."""
+"""Image and camera preprocessing as the original EfficientPose (its normalisation to float32 rounding)."""
 
 from __future__ import annotations
 
