@@ -34,12 +34,13 @@ in numpy for TFLite and for the detector. Weights are random unless
 ``--weights`` gives a trained phi-0 file (then random scores leave no
 detection above 0.5 and postprocessing measures its fixed cost only).
 
-    python benchmark.py runtime [--runs 15] [--runtimes keras,onnxruntime,tflite,openvino-f32,openvino-int8]
+    python benchmark.py runtime [--runs 15] [--runtimes keras,onnxruntime,tflite,openvino-f32,openvino-int8] [--json runtime.json]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import tempfile
 
@@ -256,6 +257,7 @@ def main(argv=None):
     parser.add_argument("--weights", default=None, help="trained phi-0 weights (1 class) instead of random ones")
     parser.add_argument("--calibration-images", type=int, default=CALIBRATION_IMAGES,
                         help=f"openvino-int8: random images to calibrate on (default {CALIBRATION_IMAGES})")
+    parser.add_argument("--json", default="runtime.json", help="results file (default runtime.json)")
     args = parser.parse_args(argv)
     from benchmarks.timing import format_row
 
@@ -279,7 +281,27 @@ def main(argv=None):
     for variant, runtime, reason in results["skipped"]:
         print(f"skipped {variant} / {runtime}: {reason}")
     print("\n".join(goal_lines(results)))
+    from epose.core.files import write_atomically
+
+    write_atomically(args.json, json.dumps(to_json(results, args), indent=2))
+    print(f"Written to {args.json}")
     return results
+
+
+def to_json(results, args=None) -> dict:
+    """The results as plain data: milliseconds, each row with its paired B0 line and the ratio."""
+    def ms(stats):
+        return {key: (round(value * 1e3, 3) if key != "runs" else value) for key, value in stats.items()}
+
+    rows = [{"variant": variant, "runtime": runtime, "stage": stage, "ms": ms(stats), "paired_b0_ms": ms(paired),
+             "ratio_to_b0": round(stats["median"] / paired["median"], 4)}
+            for (variant, runtime, stage), (stats, paired) in
+            ((key, value) for key, value in results.items() if isinstance(key, tuple))]
+    return {"baseline_b0_512_ms": ms(results["baseline"]),
+            "baseline_b0_512_end_of_run_ms": ms(results["baseline (end of run)"]),
+            "rows": rows, "skipped": [list(entry) for entry in results["skipped"]],
+            "goals": goal_lines(results), "cpus": os.cpu_count(),
+            "options": None if args is None else {k: v for k, v in vars(args).items() if k != "json"}}
 
 
 def _ratio(results, variant, runtime):
