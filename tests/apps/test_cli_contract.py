@@ -189,6 +189,18 @@ def test_train_refuses_a_folder_in_use_and_names_its_process(data, tmp_path, env
         holder.wait()
 
 
+def test_train_and_export_refuse_outputs_they_cannot_write_before_any_work(data, tmp_path, env):
+    a_file = tmp_path / "a_file"
+    a_file.write_text("keep")
+    done = run(env, "train.py", *EAGER, "--snapshot-path", a_file / "runs", "linemod", data, "--object-id", "1")
+    bad(done, "train.py", f"--snapshot-path {a_file / 'runs'}", alone=False)
+    done = run(env, "-m", "efficientpose.export", "--weights", tmp_path / "none.h5", "--format", "onnx",
+               "--output", a_file / "model.onnx")
+    bad(done, "python -m efficientpose.export", f"--output {a_file / 'model.onnx'}", "is a file, not a folder",
+        alone=False)
+    assert a_file.read_text() == "keep" and sorted(os.listdir(tmp_path)) == ["a_file"]
+
+
 def test_history_trimmed_to_the_state_and_leftovers_removed(tmp_path):
     from epose.apps.training import cli as train_cli
     from epose.apps.training.resume import remove_leftovers, trim_history
