@@ -135,16 +135,19 @@ def size_errors(scale_pred, scale_true):
         scale_pred, scale_true: (N, 3) per-axis sizes relative to the class prior
             (unitless; the prior's size cancels out of both figures).
     Returns:
-        (mean over axes of |pred - true| / true * 100, prod(|pred|) / prod(true)): a
-        negative predicted factor mirrors the object, and its box keeps the volume of |pred|.
+        (mean over axes of ||pred| - true| / true * 100, prod(|pred|) / prod(true)). A
+        negative predicted factor mirrors the object: its extent along that axis is |pred|.
+        Two negative factors are a half turn, which the rotation can take up, so the sign
+        of a factor is no size.
     """
     scale_pred, scale_true = np.asarray(scale_pred, np.float64), np.asarray(scale_true, np.float64)
     if scale_pred.shape != scale_true.shape or scale_pred.shape[-1:] != (3,):
         raise ValueError(f"scales must both be (N, 3), got {scale_pred.shape} and {scale_true.shape}.")
     if np.any(scale_true <= 0):
         raise ValueError("true scales must be > 0.")
-    error = np.mean(np.abs(scale_pred - scale_true) / scale_true, axis=-1) * 100.0
-    return error, np.prod(np.abs(scale_pred), axis=-1) / np.prod(scale_true, axis=-1)
+    extent = np.abs(scale_pred)
+    error = np.mean(np.abs(extent - scale_true) / scale_true, axis=-1) * 100.0
+    return error, np.prod(extent, axis=-1) / np.prod(scale_true, axis=-1)
 
 
 def _accuracy(errors, bound, num_annotations):

@@ -14,10 +14,11 @@ def test_size_error_is_the_mean_relative_axis_error_in_percent_and_the_volume_ra
     np.testing.assert_allclose(ratio, [1.1 * 0.9, 0.125 / 0.125])
 
 
-def test_a_negative_predicted_size_keeps_the_volume_of_its_magnitude():
-    error, ratio = size_errors([[-1.0, 0.5, 1.0]], [[1.0, 1.0, 1.0]])
-    np.testing.assert_allclose(error, [(200 + 50 + 0) / 3])
-    np.testing.assert_allclose(ratio, [0.5])
+def test_a_negative_predicted_factor_is_a_mirror_and_its_extent_its_magnitude():
+    # (-1, -1, 1) is a half turn about z: the true size, seen with another rotation.
+    error, ratio = size_errors([[-1.0, -1.0, 1.0], [-1.0, 0.5, 1.0]], [[1.0, 1.0, 1.0], [1.0, 1.0, 1.0]])
+    np.testing.assert_allclose(error, [0.0, (0 + 50 + 0) / 3])
+    np.testing.assert_allclose(ratio, [1.0, 0.5])
 
 
 def test_size_errors_refuse_bad_shapes_and_non_positive_true_sizes():
