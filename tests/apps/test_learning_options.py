@@ -123,6 +123,21 @@ def test_batchnorm_recalibration_moves_stale_statistics_to_the_current_features(
     np.testing.assert_allclose(norm.moving_mean.numpy(), values.mean((0, 1, 2)), atol=0.35)
     np.testing.assert_allclose(norm.moving_variance.numpy(), values.var((0, 1, 2)), rtol=0.35)
     assert norm.momentum == 0.99  # training keeps its own momentum
+    # The result depends on the batches alone, not on what the layer held before (the workers of
+    # a multi-worker run each hold their own statistics at the end of an epoch).
+    recalibrated = norm.moving_mean.numpy().copy(), norm.moving_variance.numpy().copy()
+    norm.moving_mean.assign(np.full(4, -7.0, np.float32))
+    norm.moving_variance.assign(np.full(4, 9.0, np.float32))
+    recalibration.on_epoch_end(1)
+    np.testing.assert_allclose(norm.moving_mean.numpy(), recalibrated[0], rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(norm.moving_variance.numpy(), recalibrated[1], rtol=1e-6, atol=1e-6)
+    # Three batches with momentum 0.5 by hand: (0.25 m0 + 0.5 m1 + m2) / (1.75) for the means.
+    exact = callbacks.BatchNormRecalibration(_Batches(images[:3]), batches=3, momentum=0.5)
+    exact.set_model(model)
+    exact.on_epoch_end(0)
+    means = [conv(x).numpy().mean((0, 1, 2)) for x in images[:3]]
+    np.testing.assert_allclose(norm.moving_mean.numpy(), (0.25 * means[0] + 0.5 * means[1] + means[2]) / 1.75,
+                               rtol=1e-5, atol=1e-5)
     frozen = callbacks.BatchNormRecalibration(_Batches(images))
     norm.trainable = False
     frozen.set_model(model)

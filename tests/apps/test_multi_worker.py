@@ -24,8 +24,9 @@ import train
 from epose.apps import training
 from tests._linemod_fixture import make_linemod
 
-# Evaluation stays on: both workers evaluate the one test image, as a real run does.
-ARGS = ["--phi", "0", "--image-size", "128", "--seed", "0", "--no-color-augmentation",
+# Evaluation stays on: both workers evaluate the one test image, as a real run does; BatchNorm
+# trains, as in the from-scratch recipe, so both recalibrate its statistics before evaluating.
+ARGS = ["--phi", "0", "--image-size", "128", "--seed", "0", "--no-color-augmentation", "--no-freeze-bn",
         "--strategy", "multi_worker", "--batch-size", "2", "--steps", "2"]
 TIMEOUT_S = 600
 

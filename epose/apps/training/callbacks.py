@@ -279,7 +279,11 @@ class BatchNormRecalibration(keras.callbacks.Callback):
     filter. At the end of each epoch this runs ``batches`` training batches
     forward in training mode (no gradient step) with a short momentum, so the
     averages describe the current weights; the evaluation and the best
-    checkpoint then see them.
+    checkpoint then see them. The averages start from zero and are divided by
+    ``1 - momentum ** batches`` at the end (as Adam corrects its moments): they
+    are then the weighted mean of these batches' statistics alone, whatever the
+    layer held before, and so the same in every worker of a multi-worker run,
+    whose replicas each kept their own during the epoch.
 
     Args:
         generator: the training generator (its batches are read, not consumed).
@@ -315,12 +319,18 @@ class BatchNormRecalibration(keras.callbacks.Callback):
         saved = [layer.momentum for layer in layers]
         for layer in layers:
             layer.momentum = self.momentum
+            layer.moving_mean.assign(np.zeros(layer.moving_mean.shape, "float32"))
+            layer.moving_variance.assign(np.zeros(layer.moving_variance.shape, "float32"))
         try:
             for index in range(self.batches):
                 self._forward(*self._batch(index))
         finally:
             for layer, momentum in zip(layers, saved):
                 layer.momentum = momentum
+        correction = 1.0 / (1.0 - self.momentum ** self.batches)
+        for layer in layers:
+            layer.moving_mean.assign(layer.moving_mean * correction)
+            layer.moving_variance.assign(layer.moving_variance * correction)
 
 
 class BestCheckpoint(keras.callbacks.Callback):
