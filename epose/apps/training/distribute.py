@@ -49,7 +49,8 @@ def sharded_batches(strategy, stream, first_step=0):
     slice per replica of the whole cluster; a worker's input pipeline yields
     the slices of its own replicas, in replica order. Every worker walks the
     same seeded stream, so the replicas of one step see disjoint images and
-    together the batch a single process would train on.
+    together the images of the batch a single process would train on (each
+    slice drawing its own augmentation).
 
     Args:
         strategy: a ``tf.distribute`` strategy (``MultiWorkerMirroredStrategy``).
