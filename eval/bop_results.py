@@ -26,7 +26,7 @@ import numpy as np
 from epose.core import geometry
 from epose.core.files import write_atomically
 from epose.core.outputs import EVALUATION_SCORE_THRESHOLD, MAX_DETECTIONS
-from eval.evaluate import image_detections
+from eval.evaluate import collect_detections
 
 BOP_CSV_HEADER = "scene_id,im_id,obj_id,score,R,t,time"
 UNKNOWN_TIME = -1.0
@@ -135,12 +135,8 @@ def predict_estimates(prediction_model, generator, score_threshold=EVALUATION_SC
         max_detections: int. Best detections per image.
         max_images: int or None. Only the first images.
     """
-    collect = BopEstimates(generator)
-    for index, _, _, detections, seconds in image_detections(prediction_model, generator,
-                                                             score_threshold=score_threshold,
-                                                             max_detections=max_detections, max_images=max_images):
-        collect(index, detections, seconds)
-    return collect.estimates
+    return collect_detections(BopEstimates(generator), prediction_model, generator, score_threshold=score_threshold,
+                              max_detections=max_detections, max_images=max_images).estimates
 
 
 class BopEstimates:

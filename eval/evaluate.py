@@ -144,6 +144,17 @@ def image_detections(prediction_model, generator, view=None, score_threshold=EVA
         yield index, raw_image, camera_matrix, detections, time.perf_counter() - start
 
 
+def collect_detections(hook, prediction_model, generator, **options):
+    """Calls ``hook(index, detections, seconds)`` for each image of ``image_detections``; returns ``hook``.
+
+    The standalone form of a per-image hook of ``evaluate`` (the BOP, nuScenes and
+    KITTI result writers); ``options`` are ``image_detections``'s.
+    """
+    for index, _, _, detections, seconds in image_detections(prediction_model, generator, **options):
+        hook(index, detections, seconds)
+    return hook
+
+
 def evaluate(prediction_model, generator, score_threshold=EVALUATION_SCORE_THRESHOLD, iou_threshold=0.5,
              save_path=None, report_path=None, plot_path=None, max_images=None, max_detections=MAX_DETECTIONS,
              symmetric_classes=None, thresholds: Thresholds | None = None, average="class",

@@ -81,7 +81,7 @@ from epose.core.datasets import (
 )
 from epose.core.files import write_atomically
 from epose.core.outputs import EVALUATION_SCORE_THRESHOLD
-from eval.evaluate import image_detections
+from eval.evaluate import collect_detections
 from generators.kitti import poses_to_objects, read_label_file, split_projection, stack_objects
 
 
@@ -831,12 +831,9 @@ def evaluate_generator(prediction_model, generator, score_threshold=EVALUATION_S
     Returns:
         dict as ``evaluate_kitti``.
     """
-    collect = KittiDetections(generator)
-    for index, _, _, detections, seconds in image_detections(prediction_model, generator,
-                                                             score_threshold=score_threshold,
-                                                             max_images=max_images):
-        collect(index, detections, seconds)
-    return collect.evaluate(label_dir, min_overlaps)
+    collected = collect_detections(KittiDetections(generator), prediction_model, generator,
+                                   score_threshold=score_threshold, max_images=max_images)
+    return collected.evaluate(label_dir, min_overlaps)
 
 
 class KittiDetections:

@@ -36,7 +36,7 @@ from epose.core import geometry
 from epose.core.datasets import DEFAULT_ATTRIBUTES, DETECTION_ATTRIBUTES, DETECTION_CLASSES
 from epose.core.files import write_atomically
 from epose.core.outputs import EVALUATION_SCORE_THRESHOLD
-from eval.evaluate import image_detections
+from eval.evaluate import collect_detections
 from generators.nuscenes import boxes_to_global
 
 # The devkit rejects a submission with more results in one sample.
@@ -227,11 +227,8 @@ def predict_submission(prediction_model, generator, score_threshold=EVALUATION_S
     Returns:
         the submission dict (``build_submission``).
     """
-    collect = SubmissionResults(generator)
-    for index, _, _, detections, seconds in image_detections(prediction_model, generator,
-                                                             score_threshold=score_threshold, max_images=max_images):
-        collect(index, detections, seconds)
-    return collect.submission()
+    return collect_detections(SubmissionResults(generator), prediction_model, generator,
+                              score_threshold=score_threshold, max_images=max_images).submission()
 
 
 class SubmissionResults:
