@@ -181,7 +181,7 @@ class ExportedModel:
                 f"{self.path} filters its detections in the graph at score {float(exported):g}; a lower score "
                 f"threshold ({float(score_threshold):g}) cannot bring back what the graph dropped. Export again "
                 f"with --score-threshold {float(score_threshold):g}, or with --nms numpy (the threshold is then "
-                "chosen at inference), or give a threshold of at least {:g}.".format(float(exported)))
+                f"chosen at inference), or give a threshold of at least {float(exported):g}.")
         if score_threshold is not None and self.nms == "numpy":
             self.filter_config["score_threshold"] = float(score_threshold)
         if self.format == "savedmodel":
