@@ -65,6 +65,12 @@ VARIANTS = {
                   what="the recipe with the original's joint point loss of the pose, mesh points in the loss"),
     "axis_angle": dict(flags=RECIPE + ["--loss-points", "mesh", "--rotation", "axis_angle"], paper=None,
                        what="the recipe with the original's axis-angle rotation, mesh points in the loss"),
+    # The held-out images turn at most 30 degrees about the optical axis; the original's 6DoF
+    # augmentation turns the training images by any angle, a wider space of rotations to learn.
+    "rotation_30": dict(flags=RECIPE + ["--loss-points", "mesh", "--rotation-augmentation", "30"], paper=None,
+                        what="the recipe, the 6DoF augmentation's in-plane turn within +-30 degrees"),
+    "no_6dof": dict(flags=RECIPE + ["--loss-points", "mesh", "--no-6dof-augmentation"], paper=None,
+                    what="the recipe without 6DoF augmentation"),
     "cube": dict(flags=RECIPE + ["--loss-points", "cube"], paper=0.91,
                  what="the recipe, the 8 cube corners in the loss (ePose)"),
     "swapped": dict(flags=RECIPE + ["--loss-points", "cube", "--loss-model-from", str(PARTNER[1])], paper=0.83,

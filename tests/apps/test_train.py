@@ -220,3 +220,13 @@ def test_parse_args_fills_the_dataset_defaults_and_checks_them(dataset, tmp_path
         ["--loss-points", "mesh", "kitti", str(tmp_path)], capsys)
     assert "--one-class applies to occlusion, not to linemod" in _bad(["--one-class", "linemod", dataset], capsys)
     assert "drop the 'linemod ...' arguments" in _bad(["--resume", str(tmp_path), "linemod", dataset], capsys)
+
+
+def test_rotation_augmentation_sets_the_in_plane_range_of_the_training_split_only(dataset, capsys):
+    default = training.create_generators(training.parse_args(BASE + ["linemod", dataset, "--object-id", "1"]))
+    assert default["train"].rotation_range == (0.0, 360.0)  # the original's full circle
+    narrow = training.create_generators(training.parse_args(BASE + ["--rotation-augmentation", "30", "linemod", dataset,
+                                                          "--object-id", "1"]))
+    assert narrow["train"].rotation_range == (-30.0, 30.0) and narrow["train"].use_6dof_augmentation
+    assert not narrow["validation"].use_6dof_augmentation
+    assert "from 0 to 180, got 200" in _bad(BASE + ["--rotation-augmentation", "200", "linemod", dataset], capsys)

@@ -62,6 +62,13 @@ def _positive_float(text):
     return value
 
 
+def _angle_degrees(text):
+    value = float(text)
+    if not 0 <= value <= 180:
+        raise argparse.ArgumentTypeError(f"expected an angle in degrees from 0 to 180, got {text}")
+    return value
+
+
 # === Parser ===
 
 
@@ -76,6 +83,9 @@ def _original_options(parser):
                         help=f"Adam learning rate (default {ORIGINAL_LEARNING_RATE:g})")
     parser.add_argument("--no-color-augmentation", action="store_true", help="no colour augmentation")
     parser.add_argument("--no-6dof-augmentation", action="store_true", help="no 6DoF augmentation")
+    parser.add_argument("--rotation-augmentation", type=_angle_degrees, default=None, metavar="DEG",
+                        help="6DoF augmentation turns each image in its plane by an angle drawn from "
+                             "[-DEG, DEG] degrees (default: the original's full circle)")
     parser.add_argument("--phi", type=int, default=0, choices=range(7), help="scaling coefficient 0..6 (default 0)")
     parser.add_argument("--epochs", type=positive_int, default=ORIGINAL_EPOCHS, help="epochs (default 500)")
     parser.add_argument("--steps", type=positive_int, default=None,

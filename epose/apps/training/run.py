@@ -90,9 +90,13 @@ def create_generators(args) -> dict:
                    num_points=args.num_loss_points, scale_targets=args.scale_subnet, seed=args.seed)
     if getattr(args, "loss_model_from", None) is not None:
         options["loss_model_from"] = args.loss_model_from
+    augmentation = {}
+    # Unset (also in the configurations of older runs): the original's full circle, (0, 360).
+    if getattr(args, "rotation_augmentation", None) is not None:
+        augmentation["rotation_range"] = (-args.rotation_augmentation, args.rotation_augmentation)
     train = registry.create_generator(
         args, "train", shuffle=True, use_6dof_augmentation=not args.no_6dof_augmentation,
-        use_color_augmentation=not args.no_color_augmentation, **options)
+        use_color_augmentation=not args.no_color_augmentation, **options, **augmentation)
     if not registry.dataset_entry(args.dataset_type).has_meshes:
         options["size_priors"] = train.size_priors_m
     validation = registry.create_generator(args, "test", shuffle=False, use_6dof_augmentation=False,
