@@ -128,6 +128,19 @@ class Detections:
     translations: np.ndarray
     scalings: np.ndarray | None
 
+    def sizes(self, priors) -> np.ndarray:
+        """(D, 3) object sizes: each detection's class prior times its predicted factors' magnitude.
+
+        Args:
+            priors: (C, 3) per-class sizes (any unit; the result has it).
+        Returns:
+            The prior alone without a scaling output. A negative factor mirrors the
+            object, so its extent along that axis is the factor's magnitude (as in
+            ``eval.aggregate.size_errors``).
+        """
+        sizes = np.asarray(priors, dtype=np.float64)[self.labels]
+        return sizes if self.scalings is None else sizes * np.abs(self.scalings)
+
 
 def select_detections(outputs: dict, image_scale, score_threshold=EVALUATION_SCORE_THRESHOLD,
                       max_detections=MAX_DETECTIONS) -> Detections:

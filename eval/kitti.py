@@ -821,8 +821,8 @@ def evaluate_generator(prediction_model, generator, score_threshold=EVALUATION_S
                        label_dir=None, min_overlaps="standard"):
     """KITTI AP of a prediction model on a ``generators.kitti.KittiGenerator``.
 
-    Each detection's size is its class prior times the predicted scale (the
-    prior alone without a scaling output); poses go back to KITTI label
+    Each detection's size is its class prior times the predicted scale's
+    magnitude (``Detections.sizes``); poses go back to KITTI label
     arrays with ``generators.kitti.poses_to_objects``.
 
     Args:
@@ -839,8 +839,8 @@ def evaluate_generator(prediction_model, generator, score_threshold=EVALUATION_S
 class KittiDetections:
     """Collects each image's detections as KITTI objects: a per-image hook of ``eval.evaluate.evaluate``.
 
-    Each detection's size is its class prior times the predicted scale (the
-    prior alone without a scaling output); poses go back to KITTI label
+    Each detection's size is its class prior times the predicted scale's
+    magnitude (``Detections.sizes``); poses go back to KITTI label
     arrays with ``generators.kitti.poses_to_objects``.
 
     Args:
@@ -856,7 +856,7 @@ class KittiDetections:
     def __call__(self, index, detections, seconds=None):
         generator = self.generator
         labels = detections.labels
-        sizes = self._priors[labels] * (detections.scalings if detections.scalings is not None else 1.0)
+        sizes = detections.sizes(self._priors)
         _, offset = split_projection(generator.images[index].projection)
         self.predictions[index] = poses_to_objects(
             labels, detections.scores, detections.axis_angle, detections.translations, sizes,

@@ -213,7 +213,7 @@ def predict_submission(prediction_model, generator, score_threshold=EVALUATION_S
     """The submission of a prediction model on a ``generators.nuscenes.NuScenesGenerator``.
 
     Each detection's size is its class prior (``generator.size_priors_m``)
-    times the predicted scale (the prior alone without a scaling output).
+    times the predicted scale's magnitude (``Detections.sizes``).
     Every sample of the generator's split is present, also those whose
     images were not run (``max_images``) or that have no image of the
     chosen cameras.
@@ -245,8 +245,7 @@ class SubmissionResults:
 
     def __call__(self, index, detections, seconds=None):
         generator = self.generator
-        scalings = detections.scalings if detections.scalings is not None else 1.0
-        sizes = self._priors_m[detections.labels] * scalings * generator.units_per_metre
+        sizes = detections.sizes(self._priors_m) * generator.units_per_metre
         self.results.extend(sample_results(
             generator.frames[index], detections.labels, detections.scores, detections.axis_angle,
             detections.translations, sizes, generator.class_to_name, generator.units_per_metre))

@@ -148,14 +148,15 @@ def test_predict_submission_on_the_fixture(dataroot):
     model = _StubModel(labels=[CAR, BUS], scores=[0.8, 0.01],
                        axis_angle=[geometry.matrix_to_axis_angle(HEADING_EGO_X), [0.0, 0.0, 0.0]],
                        translations=[[-2000.0, 500.0, 20000.0], [0.0, 0.0, 9000.0]],
-                       scalings=[[2.0, 1.0, 1.0], [1.0, 1.0, 1.0]])
+                       scalings=[[-2.0, 1.0, 1.0], [1.0, 1.0, 1.0]])
     submission = ns.predict_submission(model, generator, score_threshold=0.05)
     assert model.calls == 2 and set(submission["results"]) == {"s1", "s2"}
     assert ns.submission_problems(submission, generator.sample_tokens) == []
     for token in ("s1", "s2"):  # the bus scores below the threshold
         (car,) = submission["results"][token]
         np.testing.assert_allclose(car["translation"], [8.0, 41.0, 1.0], atol=1e-6)
-        # The car prior is the fixture car (l, w, h) = (4, 2, 1.5) m; the predicted scale doubles its length.
+        # The car prior is the fixture car (l, w, h) = (4, 2, 1.5) m; the predicted scale doubles its length
+        # (a negative factor mirrors the box, which keeps its extent).
         np.testing.assert_allclose(car["size"], [2.0, 8.0, 1.5], atol=1e-9)
         np.testing.assert_allclose(car["rotation"], fx.YAW_90, atol=1e-6)
     only_first = ns.predict_submission(model, generator, score_threshold=0.05, max_images=1)

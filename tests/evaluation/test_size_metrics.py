@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from eval.aggregate import ClassMatches, aggregate, size_errors
+from eval.detections import Detections
 
 
 def test_size_error_is_the_mean_relative_axis_error_in_percent_and_the_volume_ratio_its_product():
@@ -19,6 +20,20 @@ def test_a_negative_predicted_factor_is_a_mirror_and_its_extent_its_magnitude():
     error, ratio = size_errors([[-1.0, -1.0, 1.0], [-1.0, 0.5, 1.0]], [[1.0, 1.0, 1.0], [1.0, 1.0, 1.0]])
     np.testing.assert_allclose(error, [0.0, (0 + 50 + 0) / 3])
     np.testing.assert_allclose(ratio, [1.0, 0.5])
+
+
+def _detections(labels, scalings):
+    count = len(labels)
+    return Detections(boxes=np.zeros((count, 4)), scores=np.ones(count), labels=np.asarray(labels),
+                      axis_angle=np.zeros((count, 3)), translations=np.zeros((count, 3)),
+                      scalings=None if scalings is None else np.asarray(scalings, dtype=np.float64))
+
+
+def test_detection_sizes_are_the_class_prior_times_the_factors_magnitude():
+    priors = [[4.0, 2.0, 1.5], [10.0, 3.0, 3.5]]
+    sizes = _detections([1, 0], [[-0.5, 1.0, 2.0], [1.0, -1.0, 1.0]]).sizes(priors)
+    np.testing.assert_allclose(sizes, [[5.0, 3.0, 7.0], [4.0, 2.0, 1.5]])
+    np.testing.assert_allclose(_detections([1, 1], None).sizes(priors), [[10.0, 3.0, 3.5]] * 2)
 
 
 def test_size_errors_refuse_bad_shapes_and_non_positive_true_sizes():
