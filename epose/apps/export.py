@@ -27,7 +27,7 @@ from epose.apps.export_openvino import DEFAULT_GRAPH_FORM, GRAPH_FORMS, check_pr
 from epose.apps.export_writers import write_onnx, write_openvino, write_savedmodel, write_tflite
 from epose.apps.cli_contract import run_cli
 from epose.apps.predictor import load_keras, add_model_arguments
-from epose.apps.runs import BadInput, class_names
+from epose.apps.runs import BadInput, class_names, object_cubes
 from epose.core.cli import check_output_file, check_output_folder, positive_int
 
 
@@ -58,7 +58,7 @@ def _check_modes(fmt, nms, precision="f32", graph_form=DEFAULT_GRAPH_FORM):
 
 
 def export_model(model, fmt, output, nms=None, batch_size=None, precision="f32", calibration=None,
-                 class_names=None, graph_form=DEFAULT_GRAPH_FORM, int8_ignore=()):
+                 class_names=None, graph_form=DEFAULT_GRAPH_FORM, int8_ignore=(), cubes=None):
     """Exports a prediction model, replacing an existing export at ``output`` only once the new one is complete.
 
     Args:
@@ -75,6 +75,8 @@ def export_model(model, fmt, output, nms=None, batch_size=None, precision="f32",
         class_names: {class id: name} stored with the export, or None.
         graph_form: OpenVINO only: the graph it converts (``export_openvino.GRAPH_FORMS``).
         int8_ignore: int8 only: node-name patterns left in float.
+        cubes: {class id: (8, 3) cube corners, dataset units} stored with the export
+            (``inference.py`` draws them), or None.
     Returns:
         pathlib.Path of the export.
     Raises:
@@ -87,7 +89,7 @@ def export_model(model, fmt, output, nms=None, batch_size=None, precision="f32",
         batch_size = 1
     output = pathlib.Path(output)
     graph = serving_graph(model, nms, batch_size)
-    metadata = export_metadata(model, fmt, nms, graph.output_names, precision, class_names)
+    metadata = export_metadata(model, fmt, nms, graph.output_names, precision, class_names, cubes)
     if fmt == "openvino":
         write_openvino(graph.model, graph.serve, graph.signature, output, metadata, precision, calibration,
                        graph_form, group_norm_specs(graph.model), int8_ignore)
@@ -185,7 +187,7 @@ def _export(args) -> int:
     path = export_model(model, args.format, args.output, nms=nms, batch_size=args.batch_size,
                         precision=args.precision, calibration=_calibration(args, model),
                         class_names=class_names(extra), graph_form=args.openvino_graph,
-                        int8_ignore=args.int8_ignore)
+                        int8_ignore=args.int8_ignore, cubes=object_cubes(extra))
     where = "NMS in the graph" if nms == "graph" else "NMS in numpy at load time"
     precision = "" if args.format != "openvino" else f", {args.precision}"
     print(f"Exported {args.format} ({where}{precision}) to {path}")

@@ -55,7 +55,8 @@ def is_export(path) -> bool:
 
 
 def metadata_file(path, fmt):
-    """The JSON metadata file of a SavedModel or TFLite export; None for ONNX and OpenVINO (inside the model)."""
+    """The JSON metadata file of a SavedModel export, or of a TFLite export written before its metadata
+    went inside the model; None for ONNX and OpenVINO (inside the model)."""
     path = pathlib.Path(path)
     if fmt == "savedmodel":
         return path / METADATA_FILE

@@ -18,7 +18,7 @@ import warnings
 import keras
 import tensorflow as tf
 
-from epose.apps import export_openvino
+from epose.apps import export_openvino, tflite_metadata
 from epose.apps.export_format import METADATA_FILE, METADATA_KEY, metadata_file, openvino_weights_file
 from epose.apps.onnx_rewrite import group_norms_to_instance_norms
 from epose.core.files import atomic_directory, write_atomically
@@ -99,18 +99,23 @@ def write_onnx(serve, signature, path, metadata=None, opset=ONNX_OPSET, group_no
 
 
 def write_tflite(graph, serve, signature, path, metadata=None):
-    """A TFLite file of ``serve`` (signature ``serve``) at ``path``, ``metadata`` in ``PATH.json`` beside it.
+    """A TFLite file of ``serve`` (signature ``serve``) at ``path``, ``metadata`` inside it.
 
-    The model is converted through a temporary SavedModel; each file is
-    replaced atomically, the model first.
+    The model is converted through a temporary SavedModel. The metadata is a
+    named entry of the flatbuffer (``epose.apps.tflite_metadata``), so the file
+    is replaced atomically with its description; the ``PATH.json`` of an
+    older export beside it is removed afterwards.
     """
     with tempfile.TemporaryDirectory(prefix="epose_tflite_") as folder:
         _write_savedmodel_folder(graph, serve, signature, folder)
         converter = tf.lite.TFLiteConverter.from_saved_model(folder, signature_keys=["serve"])
         data = converter.convert()
-    write_atomically(path, data)
     if metadata is not None:
-        write_atomically(metadata_file(path, "tflite"), json.dumps(metadata, indent=2))
+        data = tflite_metadata.with_metadata(data, METADATA_KEY, json.dumps(metadata).encode("utf-8"))
+    write_atomically(path, data)
+    legacy = metadata_file(path, "tflite")
+    if legacy.is_file():
+        legacy.unlink()
     return path
 
 

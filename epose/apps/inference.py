@@ -330,10 +330,11 @@ def parse_args(argv):
     camera.add_argument("--image-id", type=int, default=None, help="info.yml entry to use for every image")
     parser.add_argument("--class-names", default=None, help="comma-separated names or a file (one a line / JSON)")
     parser.add_argument("--cubes", default=None,
-                        help="models_info.yml or JSON {class: {min_x.., size_x..} | [sx, sy, sz]} (mm) to draw")
+                        help="models_info.yml or JSON {class: {min_x.., size_x..} | [sx, sy, sz]} (mm) to draw "
+                             "(default: the cubes of the run or export)")
     parser.add_argument("--object-ids", default=None, help="comma-separated models_info.yml id of each class")
     parser.add_argument("--cube-size", type=float, default=DEFAULT_CUBE_SIZE_MM,
-                        help="side (mm) of the cube drawn for classes without one")
+                        help="side (mm) of the cube drawn for classes without one (in --cubes or the run)")
     parser.add_argument("--output", required=True, help="folder for the drawn images and predictions.json")
     parser.add_argument("--bop-csv", default=None,
                         help="also write a BOP results CSV; bop_toolkit reads the name METHOD_DATASET-SPLIT.csv "
@@ -364,7 +365,10 @@ def _inputs(args):
     names = parse_class_names(args.class_names, predictor.num_classes) if args.class_names else {
         c: predictor.class_names.get(c, f"class_{c}") for c in range(predictor.num_classes)}
     object_ids = None if args.object_ids is None else [int(v) for v in args.object_ids.split(",")]
-    cubes = read_cubes(args.cubes, predictor.num_classes, object_ids, args.cube_size)
+    if args.cubes is None:  # the run's or the export's own cubes, the --cube-size cube for classes without one
+        cubes = {**read_cubes(None, predictor.num_classes, default_size=args.cube_size), **predictor.cubes}
+    else:
+        cubes = read_cubes(args.cubes, predictor.num_classes, object_ids, args.cube_size)
     return camera, frames, predictor, names, cubes, bop_output(args, names, predictor.num_classes)
 
 

@@ -15,7 +15,7 @@ import pathlib
 import numpy as np
 
 from epose.apps.export_format import is_export
-from epose.apps.runs import CONFIG_FILE, BadInput, class_names, load_model
+from epose.apps.runs import CONFIG_FILE, BadInput, class_names, load_model, object_cubes
 from epose.apps.runtime import ExportedModel
 from epose.core.config import ModelConfig
 from epose.core.outputs import INFERENCE_SCORE_THRESHOLD, MAX_DETECTIONS
@@ -71,6 +71,7 @@ class Predictor:
         description: str.
         score_threshold: float or None (unknown). The lowest class score ``predict`` returns:
             the detection filter's threshold.
+        cubes: {class id: (8, 3) cube corners, dataset units} of the run or export, or {}.
     """
 
     predict: object
@@ -80,6 +81,7 @@ class Predictor:
     class_names: dict = dataclasses.field(default_factory=dict)
     description: str = ""
     score_threshold: float | None = None
+    cubes: dict = dataclasses.field(default_factory=dict)
 
 
 def _export_predictor(args):
@@ -88,7 +90,7 @@ def _export_predictor(args):
     threshold = args.score_threshold if args.score_threshold is not None else \
         model.filter_config.get("score_threshold")
     common = dict(class_names=model.class_names, description=f"{model.format} export {args.weights}",
-                  score_threshold=None if threshold is None else float(threshold))
+                  score_threshold=None if threshold is None else float(threshold), cubes=model.cubes)
     if cfg is None:
         return Predictor(model.predict, model.image_size, int(args.num_classes or 1), **common)
     return Predictor(model.predict, model.image_size, cfg.num_classes, cfg.translation_scale_norm, **common)
@@ -105,7 +107,7 @@ def load_predictor(args):
     return Predictor(model.predict_detections, cfg.image_size, cfg.num_classes, cfg.translation_scale_norm,
                      class_names(extra),
                      description=f"Keras phi {cfg.phi}, {cfg.num_classes} classes, weights {weights}",
-                     score_threshold=float(cfg.score_threshold))
+                     score_threshold=float(cfg.score_threshold), cubes=object_cubes(extra))
 
 
 def predict_frame(predictor, image_rgb, camera_matrix, score_threshold=None):

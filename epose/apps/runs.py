@@ -15,6 +15,8 @@ from __future__ import annotations
 import json
 import pathlib
 
+import numpy as np
+
 from epose.core.config import ModelConfig
 
 RUN_FORMAT = "epose-keras-run"
@@ -90,6 +92,27 @@ def class_names(config) -> dict:
     if isinstance(names, list):
         return dict(enumerate(names))
     return {int(k): str(v) for k, v in names.items()}
+
+
+def object_cubes(config) -> dict:
+    """{class id: (8, 3) float64 cube corners} of a run's ``config.json`` dict or an export's metadata; {} if none.
+
+    The corners are the object's bounding cube in its own frame, dataset units (mm for
+    Linemod), in ``epose.core.geometry.CUBE_SIGNS`` order.
+    """
+    cubes = (config or {}).get("cubes") or ((config or {}).get("dataset") or {}).get("cubes") or {}
+    out = {}
+    for key, corners in cubes.items():
+        corners = np.asarray(corners, dtype=np.float64)
+        if corners.shape != (8, 3) or not np.all(np.isfinite(corners)):
+            raise BadInput(f"the cube of class {key} in the configuration is not 8 finite corners (8, 3): {corners!r}")
+        out[int(key)] = corners
+    return out
+
+
+def cubes_record(cubes) -> dict:
+    """{"class id": [[x, y, z] * 8]} of {class id: (8, 3) corners}: ``object_cubes``'s input, JSON-able."""
+    return {str(int(k)): np.round(np.asarray(v, dtype=np.float64), 6).tolist() for k, v in (cubes or {}).items()}
 
 
 def _read_json_object(path):

@@ -18,9 +18,10 @@ import warnings
 
 import numpy as np
 
-from epose.apps import export_openvino
+from epose.apps import export_openvino, tflite_metadata
 from epose.apps.detection_filter import DEFAULT_FILTER, filter_batch
 from epose.apps.export_format import DEFAULT_NMS, METADATA_KEY, detect_format, metadata_file
+from epose.apps.runs import object_cubes
 from epose.core.cli import InputError
 from epose.core.config import ModelConfig
 from epose.core.outputs import PREDICTION_OUTPUTS
@@ -67,6 +68,12 @@ def read_metadata(path, fmt=None) -> dict:
         model = export_openvino.openvino_module().Core().read_model(os.fspath(path))
         if model.has_rt_info([METADATA_KEY]):
             return json.loads(model.get_rt_info([METADATA_KEY]).astype(str))
+    elif fmt == "tflite":
+        embedded = tflite_metadata.read_metadata(pathlib.Path(path).read_bytes(), METADATA_KEY)
+        if embedded is not None:
+            return json.loads(embedded.decode("utf-8"))
+        if file.is_file():  # an export written before the metadata went inside the model
+            return json.loads(file.read_text())
     elif file is None:
         import onnx  # optional: the ``export`` extra
 
@@ -161,7 +168,8 @@ class ExportedModel:
     Attributes:
         format, nms, precision ("f32", or an OpenVINO export's "bf16" / "int8"),
         image_size, metadata (dict), filter_config (dict), config (ModelConfig or None),
-        class_names ({class id: name}, {} when the export carries none).
+        class_names ({class id: name}, {} when the export carries none), cubes ({class id: (8, 3)
+        corners}, {} when it carries none).
     """
 
     def __init__(self, path, score_threshold=None, providers=None, num_threads=None, spin=True):
@@ -204,6 +212,11 @@ class ExportedModel:
     def class_names(self):
         """{class id: name} stored with the export, or {}."""
         return {int(k): str(v) for k, v in (self.metadata.get("class_names") or {}).items()}
+
+    @property
+    def cubes(self):
+        """{class id: (8, 3) cube corners, dataset units} stored with the export, or {}."""
+        return object_cubes(self.metadata)
 
     def predict_raw(self, image, camera):
         """The graph's own outputs by name (per-anchor outputs for numpy NMS)."""

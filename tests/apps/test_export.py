@@ -136,9 +136,13 @@ def test_onnx_parity_and_inference_cli(model, inputs, tmp_path):
 
 @pytest.mark.slow
 def test_tflite_parity_numpy_nms(model, inputs, tmp_path):
-    path = export.export_model(model, "tflite", tmp_path / "model.tflite")
+    legacy = tmp_path / "model.tflite.json"  # the metadata file of an older export: replaced by the entry inside
+    legacy.write_text("{}")
+    path = export.export_model(model, "tflite", tmp_path / "model.tflite", class_names={0: "ape", 1: "can"})
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["model.tflite"]  # one file, metadata inside
     loaded = ExportedModel(path)
     assert (loaded.format, loaded.nms) == ("tflite", "numpy")
+    assert loaded.class_names == {0: "ape", 1: "can"}
     assert_parity(loaded.predict(*inputs), model.predict_detections(*inputs))
     raw = loaded.predict_raw(*inputs)
     assert raw["classification"].shape[-1] == NUM_CLASSES and raw["scaling"].shape[-1] == 3

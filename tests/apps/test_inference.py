@@ -22,7 +22,9 @@ def run_folder(tmp_path_factory):
     folder = tmp_path_factory.mktemp("run")
     model = tiny_model()
     save_weights(model, folder / "best.h5")
-    config = {"model": model.config.to_dict(), "class_names": ["duck", "can"]}
+    # The run's own cube of class 1 (a 20 x 40 x 60 box, off centre); class 0 has none.
+    config = {"model": model.config.to_dict(), "class_names": ["duck", "can"],
+              "dataset": {"cubes": {"1": (geometry.CUBE_SIGNS * [10.0, 20.0, 30.0] + [1.0, 2.0, 3.0]).tolist()}}}
     (folder / "config.json").write_text(json.dumps(config))
     return folder, model
 
@@ -207,6 +209,28 @@ def test_read_cubes_json_in_canonical_order(tmp_path):
     path.write_text(json.dumps({"0": [2, -4, 6]}))
     with pytest.raises(BadInput, match="class 0"):
         inf.read_cubes(path, NUM_CLASSES)
+
+
+def test_a_run_folder_draws_its_own_cubes_unless_cubes_are_given(run_folder, images, tmp_path):
+    common = ["--weights", str(run_folder[0]), "--input", str(images[0]), "--camera-matrix", CAMERA_FLAG,
+              "--output", str(tmp_path / "o")]
+    *_, cubes, _ = inf._inputs(inf.parse_args(common + ["--cube-size", "50"]))
+    np.testing.assert_allclose(cubes[1], geometry.CUBE_SIGNS * [10.0, 20.0, 30.0] + [1.0, 2.0, 3.0])
+    np.testing.assert_allclose(np.ptp(cubes[0], axis=0), [50.0, 50.0, 50.0])  # no cube in the run: --cube-size
+    path = tmp_path / "cubes.json"
+    path.write_text(json.dumps({"1": [2, 4, 6]}))
+    *_, given, _ = inf._inputs(inf.parse_args(common + ["--cubes", str(path)]))
+    np.testing.assert_allclose(given[1], geometry.CUBE_SIGNS * [1, 2, 3])
+
+
+def test_a_malformed_cube_in_a_configuration_is_refused_with_its_class():
+    from epose.apps.runs import cubes_record, object_cubes
+
+    cube = geometry.CUBE_SIGNS * [1.0, 2.0, 3.0]
+    assert object_cubes({"cubes": cubes_record({2: cube})})[2].tolist() == cube.tolist()
+    assert object_cubes({}) == {} and object_cubes(None) == {}
+    with pytest.raises(BadInput, match="class 3"):
+        object_cubes({"dataset": {"cubes": {"3": [[0.0, 0.0, 0.0]] * 7}}})
 
 
 def test_draw_detections_draws_the_scaled_cube_and_the_label():

@@ -74,6 +74,9 @@ def test_cli_smoke_then_resume_continues_with_the_same_optimizer_state(dataset, 
     assert config["model"] == first.model.config.to_dict()
     assert config["model"]["input_size"] == 128 and config["dataset"]["type"] == "linemod"
     assert config["arguments"]["object_id"] == 1 and config["monitors"]["best"] == "ADD"
+    # The object's own cube, which inference.py and the exports draw.
+    bbox = training.create_generators(training.parse_args(FAST + ["linemod", dataset, "--object-id", "1"]))
+    np.testing.assert_allclose(config["dataset"]["cubes"]["0"], bbox["train"].get_bbox_3d_dict()[0], atol=1e-5)
     state = training.read_state(run)
     assert state["epoch"] == 1 and state["iterations"] == 2
     assert (run / "checkpoints" / state["weights"]).is_file()

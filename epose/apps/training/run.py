@@ -32,7 +32,8 @@ import time
 import keras
 
 from epose.apps.cli_contract import run_cli
-from epose.apps.runs import CHECKPOINT_DIR, CONFIG_FILE, RUN_FORMAT, RUN_VERSION, STATE_FILE, BadInput, read_state
+from epose.apps.runs import (CHECKPOINT_DIR, CONFIG_FILE, RUN_FORMAT, RUN_VERSION, STATE_FILE, BadInput, cubes_record,
+                             read_state)
 from epose.apps.training import network
 from epose.apps.training.callbacks import HISTORY_FILE, NaNLossError, Progress, create_callbacks, monitors
 from epose.apps.training.cli import ORIGINAL_STEPS, parse_args
@@ -128,7 +129,9 @@ def run_config(args, model, generator, chosen) -> dict:
         "model": model.config.to_dict(),
         "dataset": {"type": args.dataset_type, "path": str(pathlib.Path(path).resolve()) if path else None,
                     "class_to_name": generator.class_to_name, "image_size": generator.image_size,
-                    "loss_points": args.loss_points, "translation_scale_norm": generator.translation_scale_norm},
+                    "loss_points": args.loss_points, "translation_scale_norm": generator.translation_scale_norm,
+                    # inference.py and the exports draw each class with its own cube.
+                    "cubes": cubes_record(generator.get_bbox_3d_dict())},
         "arguments": json.loads(json.dumps(arguments, default=str)),
         "monitors": chosen,
         "files": {"best": f"phi_{args.phi}_{args.dataset_type}_best_{chosen['best']}.h5",
