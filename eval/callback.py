@@ -62,6 +62,12 @@ def _write_image(name, image_bgr, step, description=""):
     tf.summary.write(name, tensor, step=step, metadata=metadata)
 
 
+def _evaluated_indices(settings) -> list:
+    """The image indices an evaluation scored: the first ones, without those it could not read."""
+    unreadable = settings.get("unreadable_images") or {}
+    return [i for i in range(settings["num_images"] + len(unreadable)) if str(i) not in unreadable]
+
+
 class EvaluateCallback(keras.callbacks.Callback):
     """Runs ``evaluate`` every ``every`` epochs and logs every overall metric.
 
@@ -150,19 +156,19 @@ class EvaluateCallback(keras.callbacks.Callback):
                 for key, value in values.items():
                     if math.isfinite(value):
                         _write_scalar(key, value, epoch)
-                self._write_images(result["settings"]["num_images"], epoch)
+                self._write_images(_evaluated_indices(result["settings"]), epoch)
             writer.flush()
         if self.verbose:
             count = result["settings"]["num_images"]
             print(f"Epoch {epoch + 1}: evaluation of {count} image{'' if count == 1 else 's'} in "
                   f"{time.monotonic() - start:.1f} s\n{format_summary(result)}")
 
-    def _write_images(self, num_images, epoch):
-        """The first, last and evenly spaced evaluated images, drawn, as TensorBoard images."""
-        count = min(self.tensorboard_images, num_images)
+    def _write_images(self, evaluated, epoch):
+        """The first, last and evenly spaced of the ``evaluated`` image indices, drawn, as TensorBoard images."""
+        count = min(self.tensorboard_images, len(evaluated))
         if count == 0:
             return
-        indices = sorted({int(round(i)) for i in np.linspace(0, num_images - 1, count)})
+        indices = sorted({evaluated[int(round(i))] for i in np.linspace(0, len(evaluated) - 1, count)})
         threshold = self.evaluate_kwargs.get("score_threshold", EVALUATION_SCORE_THRESHOLD)
         pictures = draw_examples(self.prediction_model, self.generator, indices, score_threshold=threshold,
                                  max_side=TENSORBOARD_IMAGE_SIDE)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import cv2
@@ -115,7 +116,7 @@ def _image_count(generator, max_images):
 
 
 def image_detections(prediction_model, generator, view=None, score_threshold=EVALUATION_SCORE_THRESHOLD,
-                     max_detections=MAX_DETECTIONS, max_images=None, filtered=False):
+                     max_detections=MAX_DETECTIONS, max_images=None, filtered=False, unreadable=None):
     """Runs a prediction model on a generator's images, one at a time: the one prediction loop.
 
     Args:
@@ -127,6 +128,10 @@ def image_detections(prediction_model, generator, view=None, score_threshold=EVA
         max_detections: int. Best detections per image.
         max_images: int or None. Only the first images.
         filtered: bool. True when ``prediction_model`` comes from ``filtered_model`` already.
+        unreadable: dict or None. An image that cannot be read (``OSError`` from
+            ``load_image``) is skipped with a warning and recorded here as {index: reason},
+            so that one damaged file does not end an evaluation; None: a new dict. Raises
+            ``OSError`` when no image could be read.
     Yields:
         (index, raw image (H, W, 3) uint8 RGB, camera matrix (3, 3), Detections, seconds):
         ``seconds`` is the wall-clock time of preprocessing and prediction (reading the file
@@ -134,14 +139,24 @@ def image_detections(prediction_model, generator, view=None, score_threshold=EVA
     """
     model = prediction_model if filtered else filtered_model(prediction_model, score_threshold, max_detections)
     view = GeneratorView(generator, model) if view is None else view
-    for index in range(_image_count(generator, max_images)):
-        raw_image = np.asarray(generator.load_image(index))
+    unreadable = {} if unreadable is None else unreadable
+    count = _image_count(generator, max_images)
+    for index in range(count):
+        try:
+            raw_image = np.asarray(generator.load_image(index))
+        except OSError as error:
+            unreadable[index] = str(error)
+            warnings.warn(f"evaluation: skipped image {index}: {error} ({len(unreadable)} of {count} skipped so "
+                          "far; its objects are left out of the figures)", stacklevel=2)
+            continue
         camera_matrix = np.asarray(generator.load_camera_matrix(index), dtype=np.float64)
         start = time.perf_counter()
         image, scale = view.preprocess(raw_image)
         outputs = interpret_outputs(predict(model, image, view.camera_input(camera_matrix, scale)))
         detections = select_detections(outputs, scale, score_threshold, max_detections)
         yield index, raw_image, camera_matrix, detections, time.perf_counter() - start
+    if count and len(unreadable) == count:
+        raise OSError(f"none of the {count} evaluated images can be read (e.g. {next(iter(unreadable.values()))})")
 
 
 def collect_detections(hook, prediction_model, generator, **options):
@@ -208,8 +223,10 @@ def evaluate(prediction_model, generator, score_threshold=EVALUATION_SCORE_THRES
 
     accumulators = {label: _ClassAccumulator() for label in view.labels}
     has_pred_scale = has_gt_scale = False
+    unreadable = {}
     for index, raw_image, camera_matrix, detections, seconds in image_detections(
-            model, generator, view, score_threshold, max_detections, num_images, filtered=True):
+            model, generator, view, score_threshold, max_detections, num_images, filtered=True,
+            unreadable=unreadable):
         gt = read_annotations(generator.load_annotations(index), view.points, index)
         view.note_annotation_flags(gt)
         for hook in per_image:
@@ -225,7 +242,9 @@ def evaluate(prediction_model, generator, score_threshold=EVALUATION_SCORE_THRES
                      for label, acc in accumulators.items()}
     result = aggregate(class_matches, view.diameters, view.symmetric(), thresholds, view.names, average)
     result["settings"] = {
-        "num_images": num_images,
+        "num_images": num_images - len(unreadable),
+        # Images that could not be read: left out, their objects with them.
+        "unreadable_images": {str(index): reason for index, reason in unreadable.items()},
         "score_threshold": float(score_threshold),
         "iou_threshold": float(iou_threshold),
         "max_detections": int(max_detections),

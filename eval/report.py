@@ -30,6 +30,10 @@ def format_summary(result: dict) -> str:
         f"{overall.get('std_translation_error', math.nan):.3f} (data units), rotation error "
         f"{overall.get('mean_rotation_error', math.nan):.3f} +- {overall.get('std_rotation_error', math.nan):.3f} deg"
     )
+    unreadable = (result.get("settings") or {}).get("unreadable_images") or {}
+    if unreadable:
+        rows.append(f"{len(unreadable)} unreadable images skipped (their objects left out): "
+                    + "; ".join(unreadable.values()))
     return "\n".join(rows)
 
 

@@ -28,7 +28,7 @@ from epose.apps.export_writers import write_onnx, write_openvino, write_savedmod
 from epose.apps.cli_contract import run_cli
 from epose.apps.predictor import load_keras, add_model_arguments
 from epose.apps.runs import BadInput, class_names, object_cubes
-from epose.core.cli import check_output_file, check_output_folder, positive_int
+from epose.core.cli import check_output_file, check_output_folder, positive_int, reading
 
 
 def _check_modes(fmt, nms, precision="f32", graph_form=DEFAULT_GRAPH_FORM):
@@ -183,7 +183,8 @@ def _export(args) -> int:
             raise BadInput(f"--output {args.output}: a {args.format} export is a {ending} file; "
                            f"name it {pathlib.Path(args.output).with_suffix(ending)}")
         check_output_file(args.output, "--output", example=f"model{ending}")
-    model, _, extra = load_keras(args)
+    with reading(f"--weights {args.weights}", "give a complete weights file or run folder"):
+        model, _, extra = load_keras(args)
     path = export_model(model, args.format, args.output, nms=nms, batch_size=args.batch_size,
                         precision=args.precision, calibration=_calibration(args, model),
                         class_names=class_names(extra), graph_form=args.openvino_graph,

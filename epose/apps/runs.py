@@ -161,6 +161,24 @@ def resolve_weights(weights):
     raise BadInput(f"Run folder {str(path)!r} holds no weights file ({', '.join(WEIGHTS_PATTERNS)}).")
 
 
+def check_weights_file(path) -> None:
+    """Raises ``OSError`` naming the file when an HDF5 weights file cannot be opened.
+
+    A truncated or damaged ``.h5`` is then found before a model is built or
+    data is read; other files (``.keras``) are left to their loader.
+    """
+    path = pathlib.Path(path)
+    if not path.is_file() or not path.name.lower().endswith((".h5", ".hdf5")):
+        return
+    import h5py  # a dependency of Keras; no TensorFlow
+
+    try:
+        with h5py.File(path, "r"):
+            pass
+    except OSError as error:
+        raise OSError(f"{path} cannot be read as HDF5 weights ({error})") from error
+
+
 def model_config(config_path=None, **overrides):
     """(ModelConfig, the config file's whole dict) from a config file and overrides.
 
@@ -207,6 +225,7 @@ def load_model(weights, config_path=None, **overrides):
 
     path, found_config = resolve_weights(weights)
     cfg, whole = model_config(config_path or found_config, **overrides)
+    check_weights_file(path)
     model = build_from_config(cfg)
     try:
         load_weights(model, path, verbose=False)

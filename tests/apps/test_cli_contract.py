@@ -252,6 +252,14 @@ def test_train_kill_leftovers_failed_resumes_and_ctrl_c(data, tmp_path, env):
         alone=False)
     assert (run_dir / "config.json").read_bytes() == config
     (run_dir / "checkpoints" / "state.json").write_text(state)
+    # A checkpoint truncated by a full disk: named before the data and the model are built.
+    checkpoint = run_dir / "checkpoints" / json.loads(state)["weights"]
+    whole = checkpoint.read_bytes()
+    checkpoint.write_bytes(whole[: len(whole) // 2])
+    bad(run(env, "train.py", "--resume", run_dir), "train.py", f"--resume {run_dir}: the checkpoint checkpoints/"
+        f"{checkpoint.name}", "cannot be read as HDF5 weights", alone=False)
+    assert (run_dir / "config.json").read_bytes() == config
+    checkpoint.write_bytes(whole)
 
     done = run(env, "train.py", "--resume", run_dir, "--epochs", "2")
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-3000:]
@@ -280,16 +288,50 @@ def test_train_kill_leftovers_failed_resumes_and_ctrl_c(data, tmp_path, env):
     assert (run_dir / "config.json").read_bytes() == config
 
 
-@pytest.mark.slow
-def test_truncated_weights_name_the_file(data, tmp_path, env):
+def _truncated_h5(folder):
     import h5py
     import numpy as np
 
-    whole = tmp_path / "whole.h5"
+    whole = folder / "whole.h5"
     with h5py.File(whole, "w") as stream:
         stream["stem_conv"] = np.zeros(100_000)
-    truncated = tmp_path / "truncated.h5"
+    truncated = folder / "truncated.h5"
     truncated.write_bytes(whole.read_bytes()[:200_000])
+    whole.unlink()
+    return truncated
+
+
+def test_truncated_weights_name_the_file_before_a_model_is_built(data, tmp_path, env):
+    truncated = _truncated_h5(tmp_path)
+    model = ["--weights", truncated, "--phi", "0", "--num-classes", "1"]
     done = run(env, "evaluate.py", "--weights", truncated, "--phi", "0", "--image-size", "128",
                "linemod", data, "--object-id", "1")
     bad(done, "evaluate.py", f"--weights {truncated}", "truncated file", "give a complete weights file", alone=False)
+    done = run(env, "train.py", *EAGER, "--snapshot-path", tmp_path / "runs", "--weights", truncated,
+               "linemod", data, "--object-id", "1")
+    bad(done, "train.py", f"--weights {truncated}", "truncated file", "give a complete weights file", alone=False)
+    assert "Creating the generators" not in done.stdout  # refused before any data is read
+    image = data / "data" / "01" / "rgb" / "0000.png"
+    done = run(env, "inference.py", *model, "--camera-matrix", CAMERA, "--input", image, "--output", tmp_path / "o")
+    bad(done, "inference.py", f"--weights {truncated}", "truncated file", alone=False)
+    done = run(env, "-m", "efficientpose.export", *model, "--format", "onnx", "--output", tmp_path / "m.onnx")
+    bad(done, "python -m efficientpose.export", f"--weights {truncated}", "truncated file", alone=False)
+    # Nothing written: no run folder, no predictions, no export.
+    assert sorted(os.listdir(tmp_path)) == ["truncated.h5"]
+
+
+def test_export_refuses_batch_size_0_which_meant_dynamic(tmp_path, env):
+    done = run(env, "-m", "efficientpose.export", "--weights", tmp_path / "w.h5", "--format", "onnx",
+               "--batch-size", "0", "--output", tmp_path / "m.onnx")
+    bad(done, "python -m efficientpose.export", "--batch-size: expected an integer >= 1, got 0", alone=False)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_the_readme_options_after_the_dataset_parse_and_help_says_so(data, tmp_path, env):
+    # The README's occlusion command with --one-class after the dataset: no "unrecognized arguments".
+    done = run(env, "train.py", "--phi", "0", "occlusion", tmp_path / "no_occlusion", "--one-class")
+    bad(done, "train.py", f"{tmp_path / 'no_occlusion'}", "does not exist", alone=False)
+    assert "unrecognized arguments" not in done.stderr
+    for script in ("train.py", "evaluate.py"):
+        done = run(env, script, "linemod", "-h")
+        assert done.returncode == 0 and "before or after the dataset" in done.stdout, done.stderr[-2000:]

@@ -95,3 +95,22 @@ def test_the_test_generator_takes_the_runs_loss_points(linemod_root, tmp_path):
 def test_no_dataset_exits_2_naming_them(capsys):
     assert main(["--weights", "w.h5"]) == 2
     assert "choose a dataset: linemod [PATH] | occlusion PATH | nuscenes DATAROOT | kitti ROOT | bop PATH" in capsys.readouterr().err
+
+
+def test_a_run_folder_evaluated_on_another_object_is_refused_naming_both(linemod_root, tmp_path, capsys):
+    from generators.linemod import LinemodGenerator
+
+    folder = tmp_path / "run"
+    folder.mkdir()
+    model = ep.build_efficientpose(0, 1, input_size=128)
+    save_weights(model, folder / "best.h5")
+    trained = LinemodGenerator(str(linemod_root), 1, image_size=128).class_to_name
+    other = LinemodGenerator(str(linemod_root), 10, image_size=128).class_to_name
+    (folder / "config.json").write_text(json.dumps({"model": model.config.to_dict(),
+                                                    "dataset": {"class_to_name": trained}}))
+    report = tmp_path / "report.json"
+    assert main(["--weights", str(folder), "--report", str(report), "linemod", str(linemod_root),
+                 "--object-id", "10"]) == 2
+    err = capsys.readouterr().err
+    assert f"trained with the classes {dict(trained)}" in err and f"the dataset gives {dict(other)}" in err
+    assert not report.exists()

@@ -8,21 +8,12 @@ import pytest
 
 from epose.apps import detection_filter, export, export_graph, export_writers
 from epose.apps.runtime import ExportedModel, LowerThresholdError
+from epose.core import geometry
 from epose.core.outputs import PREDICTION_OUTPUTS
-from tests._inference_fixture import NUM_CLASSES, SIZE, check_inference_on, tiny_inputs, tiny_model
+from tests._inference_fixture import NUM_CLASSES, SIZE, check_inference_on
 
 ONNX_MISSING = [m for m in ("onnx", "onnxruntime", "tf2onnx") if importlib.util.find_spec(m) is None]
 needs_onnx = pytest.mark.skipif(bool(ONNX_MISSING), reason=f"not installed: {ONNX_MISSING} (pip install -e .[export])")
-
-
-@pytest.fixture(scope="module")
-def model():
-    return tiny_model(score_threshold=0.3)
-
-
-@pytest.fixture(scope="module")
-def inputs():
-    return tiny_inputs(3)
 
 
 def assert_parity(outputs, reference):
@@ -119,9 +110,14 @@ def _re_export_fails_then_succeeds(model, inputs, path, reference, monkeypatch):
 def test_onnx_parity_and_inference_cli(model, inputs, tmp_path):
     import onnx
 
-    path = export.export_model(model, "onnx", tmp_path / "model.onnx")
+    cube = geometry.CUBE_SIGNS * [10.0, 20.0, 30.0]
+    path = export.export_model(model, "onnx", tmp_path / "model.onnx", class_names={0: "ape", 1: "can"},
+                               cubes={1: cube})
     loaded = ExportedModel(path)
     assert (loaded.format, loaded.nms) == ("onnx", "graph")
+    # The class names and the cubes travel inside the file.
+    assert loaded.class_names == {0: "ape", 1: "can"} and list(loaded.cubes) == [1]
+    np.testing.assert_allclose(loaded.cubes[1], cube)
     # Every GroupNormalization of the heads runs as InstanceNormalization (onnx_rewrite).
     norms = [n for n in onnx.load(path).graph.node if n.op_type == "InstanceNormalization"]
     assert len(norms) == len(export_graph.group_norm_specs(model.prediction)) > 0

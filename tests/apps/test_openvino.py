@@ -9,7 +9,7 @@ import yaml
 from epose.apps import calibration, export, export_openvino
 from epose.apps.runtime import ExportedModel
 from epose.core.preprocessing import camera_parameters, preprocess_image
-from tests._inference_fixture import NUM_CLASSES, SIZE, check_inference_on, tiny_inputs, tiny_model, write_images
+from tests._inference_fixture import NUM_CLASSES, SIZE, check_inference_on, write_images
 
 ov = pytest.importorskip("openvino")
 
@@ -24,16 +24,6 @@ def assert_parity(outputs, reference):
     for name in reference:
         scale = max(1e-6, float(np.abs(reference[name]).max()))
         np.testing.assert_allclose(outputs[name], reference[name], rtol=1e-3, atol=1e-3 * scale, err_msg=name)
-
-
-@pytest.fixture(scope="module")
-def model():
-    return tiny_model(score_threshold=0.3)
-
-
-@pytest.fixture(scope="module")
-def inputs():
-    return tiny_inputs(3)
 
 
 @pytest.fixture(scope="module")

@@ -117,6 +117,32 @@ def test_a_plain_prediction_model_keeps_its_own_filter(detector):
     assert overall["num_detections"] == 1 and overall["num_matched"] == 0 and overall["ADD"] == 0.0
 
 
+class DamagedImageGenerator(OneImageGenerator):
+    """Three copies of the one image; ``damaged`` of them cannot be read."""
+
+    def __init__(self, damaged):
+        self.damaged = set(damaged)
+
+    def size(self):
+        return 3
+
+    def load_image(self, index):
+        if index in self.damaged:
+            raise OSError(f"Cannot read the image {index}.png (not an image file, or damaged)")
+        return super().load_image(index)
+
+
+def test_an_unreadable_image_is_skipped_counted_and_named_and_the_others_are_scored(detector):
+    with pytest.warns(UserWarning, match="skipped image 1: Cannot read the image 1.png"):
+        result = evaluate(detector, DamagedImageGenerator([1]), symmetric_classes=[])
+    assert result["overall"]["num_annotations"] == 2 and result["overall"]["ADD"] == 1.0
+    assert result["settings"]["num_images"] == 2
+    assert result["settings"]["unreadable_images"] == {"1": "Cannot read the image 1.png (not an image file, or damaged)"}
+    assert "1 unreadable images skipped" in format_summary(result)
+    with pytest.warns(UserWarning), pytest.raises(OSError, match="none of the 3 evaluated images can be read"):
+        evaluate(detector, DamagedImageGenerator([0, 1, 2]), symmetric_classes=[])
+
+
 def test_a_higher_evaluation_threshold_reaches_the_view(detector):
     overall = evaluate(detector, OneImageGenerator(), score_threshold=0.5, symmetric_classes=[])["overall"]
     assert detector.view_calls[-1] == (0.5, MAX_DETECTIONS)

@@ -191,3 +191,23 @@ def test_evaluation_callback_writes_metrics_and_drawn_examples_to_tensorboard(tm
     assert _pixels_of(image[:, 50:112], GT_COLOR, tolerance=40) > 30
     with pytest.raises(ValueError, match="tensorboard_images must be an int >= 0"):
         EvaluateCallback(TwoDetections(), OneCubeGenerator(), tensorboard_images=-1)
+
+
+def test_the_callback_draws_only_images_it_could_read(tmp_path):
+    import tensorflow as tf
+
+    class FirstDamaged(OneCubeGenerator):
+        def load_image(self, index):
+            if index == 0:
+                raise OSError("Cannot read the image 0000.png (not an image file, or damaged)")
+            return super().load_image(index)
+
+    callback = EvaluateCallback(TwoDetections(), FirstDamaged(), tensorboard_dir=str(tmp_path),
+                                tensorboard_images=3, verbose=0, symmetric_classes=[])
+    with pytest.warns(UserWarning, match="skipped image 0"):
+        callback.on_epoch_end(0, {})
+    callback.on_train_end()
+    tags = {value.tag for path in tmp_path.glob("events.out.tfevents.*")
+            for event in tf.compat.v1.train.summary_iterator(str(path)) for value in event.summary.value}
+    assert "poses/1" in tags and "poses/0" not in tags
+    assert callback.last_result["settings"]["unreadable_images"].keys() == {"0"}

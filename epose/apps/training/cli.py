@@ -20,12 +20,12 @@ import time
 
 from efficientpose.losses import DEFAULT_LOSS_WEIGHTS, POSE_LOSSES
 from efficientpose.model import ORIGINAL_LEARNING_RATE
-from epose.apps.runs import BadInput
+from epose.apps.runs import BadInput, check_weights_file
 from epose.apps.training.distribute import MIXED_PRECISION_CHOICES, STRATEGIES, explicit_mixed_precision
 from epose.apps.training.network import IMAGENET_NOTOP_SHA256
 from epose.apps.training.recipe import apply_recipe, given_options
 from epose.apps.training.resume import resumed_arguments
-from epose.core.cli import InputError, check_output_folder, positive_int, share_options
+from epose.core.cli import InputError, check_output_folder, positive_int, reading, share_options
 from epose.core.cli import parse_args as parse_shared_options
 from epose.core.config import ROTATION_PARAMETERS
 from epose.core.outputs import INFERENCE_SCORE_THRESHOLD
@@ -241,6 +241,9 @@ def validate_args(args) -> None:
             check_output_folder(folder, option)
     if args.weights not in (None, "imagenet") and not os.path.isfile(args.weights):
         raise BadInput(f"--weights {args.weights!r}: no such file (give an .h5 weights file or 'imagenet')")
+    if args.weights not in (None, "imagenet"):
+        with reading(f"--weights {args.weights}", "give a complete weights file"):
+            check_weights_file(args.weights)
     if args.weights == "imagenet" and args.phi not in IMAGENET_NOTOP_SHA256:
         raise BadInput(f"--weights imagenet is known here for phi {sorted(IMAGENET_NOTOP_SHA256)}, not {args.phi}; "
                        "download efficientnet-b<phi> notop weights and pass the file")

@@ -21,7 +21,8 @@ import argparse
 import contextlib
 import pathlib
 
-from epose.apps.runs import CHECKPOINT_DIR, CONFIG_FILE, STATE_FILE, BadInput, read_run_config, read_state
+from epose.apps.runs import (CHECKPOINT_DIR, CONFIG_FILE, STATE_FILE, BadInput, check_weights_file, read_run_config,
+                             read_state)
 from epose.apps.training.callbacks import HISTORY_FILE
 from epose.core import cli
 from epose.core.files import write_atomically
@@ -64,6 +65,12 @@ def prepare_run_folder(args, writer=True):
         with cli.reading(f"--resume {run_dir}", f"the resume state is damaged; restore {STATE_FILE} or delete it "
                                                 "to restart the run from epoch 1"):
             state = read_state(run_dir)
+        if state is not None:
+            # A damaged checkpoint is found here, before the data and the model are built.
+            with cli.reading(f"--resume {run_dir}: the checkpoint {CHECKPOINT_DIR}/{state['weights']}",
+                             f"it is damaged; delete {CHECKPOINT_DIR}/{STATE_FILE} and the checkpoint to "
+                             "restart the run from epoch 1"):
+                check_weights_file(run_dir / CHECKPOINT_DIR / state["weights"])
         if state is None:
             print(f"{run_dir} has no finished epoch yet (no {CHECKPOINT_DIR}/{STATE_FILE}); starting it from epoch 1.")
         return run_dir, state
