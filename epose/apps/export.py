@@ -24,7 +24,7 @@ from epose.apps.calibration import DEFAULT_CALIBRATION_IMAGES, calibration_batch
 from epose.apps.export_format import DEFAULT_NMS, EXTENSIONS, FORMATS, NMS_MODES, PRECISION_FORMATS, PRECISIONS
 from epose.apps.export_graph import export_metadata, group_norm_specs, serving_graph
 from epose.apps.export_openvino import DEFAULT_GRAPH_FORM, GRAPH_FORMS, check_precision
-from epose.apps.export_writers import write_onnx, write_openvino, write_savedmodel, write_tflite
+from epose.apps.export_writers import clear_leftovers, write_onnx, write_openvino, write_savedmodel, write_tflite
 from epose.apps.cli_contract import run_cli
 from epose.apps.predictor import load_keras, add_model_arguments
 from epose.apps.runs import BadInput, class_names, object_cubes
@@ -61,6 +61,10 @@ def export_model(model, fmt, output, nms=None, batch_size=None, precision="f32",
                  class_names=None, graph_form=DEFAULT_GRAPH_FORM, int8_ignore=(), cubes=None):
     """Exports a prediction model, replacing an existing export at ``output`` only once the new one is complete.
 
+    The writer holds ``output``'s lock while it works and first clears what
+    killed exports of ``output`` left (``epose.apps.export_writers``), so a
+    kill at any moment, followed by a rerun, leaves no partial file.
+
     Args:
         model: EfficientPose (``build_efficientpose``) or its prediction keras.Model;
             the export keeps its detection filter's parameters.
@@ -82,6 +86,7 @@ def export_model(model, fmt, output, nms=None, batch_size=None, precision="f32",
     Raises:
         ValueError: unknown format, NMS mode or precision, ``tflite`` with
             ``nms="graph"``, bf16 on a CPU without it, int8 without calibration.
+        epose.core.files.OutputLocked: another live process writes ``output``.
     """
     nms = _check_modes(fmt, nms, precision, graph_form)
     check_precision(precision)
@@ -183,6 +188,8 @@ def _export(args) -> int:
             raise BadInput(f"--output {args.output}: a {args.format} export is a {ending} file; "
                            f"name it {pathlib.Path(args.output).with_suffix(ending)}")
         check_output_file(args.output, "--output", example=f"model{ending}")
+    # What killed exports of --output left, and whether a live one writes it (OutputLocked: exit 2).
+    clear_leftovers(args.format, args.output)
     with reading(f"--weights {args.weights}", "give a complete weights file or run folder"):
         model, _, extra = load_keras(args)
     path = export_model(model, args.format, args.output, nms=nms, batch_size=args.batch_size,

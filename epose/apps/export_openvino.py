@@ -79,7 +79,7 @@ def compile_model(model, precision="f32", num_threads=None):
     return core.compile_model(model, DEVICE, compile_config(precision, num_threads))
 
 
-def convert(serve, signature, form=DEFAULT_GRAPH_FORM, write_savedmodel=None, onnx_proto=None):
+def convert(serve, signature, form=DEFAULT_GRAPH_FORM, write_savedmodel=None, onnx_proto=None, scratch=None):
     """An ov.Model of ``serve`` (signature tensors -> dict of tensors by name) in graph form ``form``.
 
     Args:
@@ -87,13 +87,16 @@ def convert(serve, signature, form=DEFAULT_GRAPH_FORM, write_savedmodel=None, on
         form: one of ``GRAPH_FORMS``.
         write_savedmodel: callable(folder) writing the SavedModel of ``serve`` (form "savedmodel").
         onnx_proto: callable() -> onnx.ModelProto of ``serve`` (form "onnx").
+        scratch: folder for the graph written for the conversion (removed after it);
+            None: the system's temporary folder. The writer passes its own
+            temporary folder beside the export, so that a kill leaves nothing elsewhere.
     Returns:
         ov.Model with inputs ``image`` (B, S, S, 3) and ``camera`` (B, 6); B as in ``signature``.
     """
     if form not in GRAPH_FORMS:
         raise ValueError(f"Unknown OpenVINO graph form {form!r}; use one of {GRAPH_FORMS}.")
     ov = openvino_module()
-    with tempfile.TemporaryDirectory(prefix="epose_openvino_") as folder:
+    with tempfile.TemporaryDirectory(prefix="epose_openvino_", dir=scratch) as folder:
         if form == "savedmodel":
             write_savedmodel(folder)
             model = ov.convert_model(folder)

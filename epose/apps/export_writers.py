@@ -1,9 +1,14 @@
 """Writers of a serving function as SavedModel, ONNX, TFLite and OpenVINO IR, each atomic.
 
-Every writer builds the export at a temporary path beside its target and moves
-it into place only when it is complete (``epose.core.files``): re-exporting
-over an existing export leaves either the old one or the new one, never a
-mixture or nothing.
+Every writer builds the export in a hidden temporary folder beside its target,
+TensorFlow's and OpenVINO's conversion scratch included, and moves it into
+place only when it is complete (``epose.core.files``: ``atomic_directory`` for
+a SavedModel, ``atomic_files`` for the others, the OpenVINO ``.xml`` and
+``.bin`` as one replacement). Re-exporting over an existing export leaves
+either the old one or the new one, never a mixture or nothing. A writer holds
+the output's lock while it works, and first clears what killed exports of the
+same output left (``clear_leftovers``), so a kill at any moment, followed by a
+rerun, leaves no partial file.
 """
 
 from __future__ import annotations
@@ -12,7 +17,6 @@ import json
 import os
 import pathlib
 import shutil
-import tempfile
 import warnings
 
 import keras
@@ -21,9 +25,26 @@ import tensorflow as tf
 from epose.apps import export_openvino, tflite_metadata
 from epose.apps.export_format import METADATA_FILE, METADATA_KEY, metadata_file, openvino_weights_file
 from epose.apps.onnx_rewrite import group_norms_to_instance_norms
-from epose.core.files import atomic_directory, write_atomically
+from epose.core import files
 
 ONNX_OPSET = 17
+
+
+def export_files(fmt, path) -> list:
+    """The paths an export of format ``fmt`` at ``path`` replaces: ``[path]``, an OpenVINO IR's ``.bin`` too."""
+    path = pathlib.Path(path)
+    return [path, openvino_weights_file(path)] if fmt == "openvino" else [path]
+
+
+def clear_leftovers(fmt, path) -> list:
+    """Clears what killed exports of ``path`` left beside it (``epose.core.files.clear_leftovers``).
+
+    Every writer does it on entry; calling it before a long conversion tells
+    at once whether another live export writes ``path`` (``OutputLocked``).
+    Returns the leftovers moved in, restored or removed.
+    """
+    path, *others = export_files(fmt, path)
+    return files.clear_leftovers(path, others)
 
 
 def _write_savedmodel_folder(graph, serve, signature, folder):
@@ -39,7 +60,7 @@ def write_savedmodel(graph, serve, signature, path, metadata=None):
 
     An existing folder at ``path`` is replaced only once the new one is complete.
     """
-    with atomic_directory(path) as folder:
+    with files.atomic_directory(path) as folder:
         _write_savedmodel_folder(graph, serve, signature, folder)
         if metadata is not None:
             (folder / METADATA_FILE).write_text(json.dumps(metadata, indent=2))
@@ -91,28 +112,35 @@ def rewritten_onnx_proto(serve, signature, opset=ONNX_OPSET, group_norms=()):
 
 def write_onnx(serve, signature, path, metadata=None, opset=ONNX_OPSET, group_norms=()):
     """An ONNX file of ``serve`` at ``path`` (``rewritten_onnx_proto``), with ``metadata`` in its ``metadata_props``."""
-    proto = rewritten_onnx_proto(serve, signature, opset, group_norms)
-    if metadata is not None:
-        entry = proto.metadata_props.add()
-        entry.key, entry.value = METADATA_KEY, json.dumps(metadata)
-    return write_atomically(path, proto.SerializeToString())
+    path = pathlib.Path(path)
+    with files.atomic_files(path) as folder:
+        proto = rewritten_onnx_proto(serve, signature, opset, group_norms)
+        if metadata is not None:
+            entry = proto.metadata_props.add()
+            entry.key, entry.value = METADATA_KEY, json.dumps(metadata)
+        (folder / path.name).write_bytes(proto.SerializeToString())
+    return path
 
 
 def write_tflite(graph, serve, signature, path, metadata=None):
     """A TFLite file of ``serve`` (signature ``serve``) at ``path``, ``metadata`` inside it.
 
-    The model is converted through a temporary SavedModel. The metadata is a
-    named entry of the flatbuffer (``epose.apps.tflite_metadata``), so the file
-    is replaced atomically with its description; the ``PATH.json`` of an
-    older export beside it is removed afterwards.
+    The model is converted through a temporary SavedModel, in the writer's
+    temporary folder beside ``path``. The metadata is a named entry of the
+    flatbuffer (``epose.apps.tflite_metadata``), so the file is replaced
+    atomically with its description; the ``PATH.json`` of an older export
+    beside it is removed afterwards.
     """
-    with tempfile.TemporaryDirectory(prefix="epose_tflite_") as folder:
-        _write_savedmodel_folder(graph, serve, signature, folder)
-        converter = tf.lite.TFLiteConverter.from_saved_model(folder, signature_keys=["serve"])
+    path = pathlib.Path(path)
+    with files.atomic_files(path) as folder:
+        scratch = folder / "savedmodel"
+        _write_savedmodel_folder(graph, serve, signature, scratch)
+        converter = tf.lite.TFLiteConverter.from_saved_model(os.fspath(scratch), signature_keys=["serve"])
         data = converter.convert()
-    if metadata is not None:
-        data = tflite_metadata.with_metadata(data, METADATA_KEY, json.dumps(metadata).encode("utf-8"))
-    write_atomically(path, data)
+        shutil.rmtree(scratch)
+        if metadata is not None:
+            data = tflite_metadata.with_metadata(data, METADATA_KEY, json.dumps(metadata).encode("utf-8"))
+        (folder / path.name).write_bytes(data)
     legacy = metadata_file(path, "tflite")
     if legacy.is_file():
         legacy.unlink()
@@ -135,52 +163,27 @@ def write_openvino(graph, serve, signature, path, metadata=None, precision="f32"
         ignored_patterns: node-name patterns NNCF leaves in float (int8).
 
     Weights are stored in f32 (not OpenVINO's default f16 compression), so an
-    f32 export computes what the Keras model computes. Both files are written
-    beside their targets first; then the weights and the graph are renamed
-    into place one after the other (an error between the two puts the old
-    weights back), so an existing export is replaced only by a complete one.
+    f32 export computes what the Keras model computes. The pair is one
+    replacement (``epose.core.files.atomic_files``): both files are written
+    into a hidden temporary folder beside ``path`` (the conversion's scratch
+    too), which is renamed to ``.NAME.xml.XXXX.new`` once complete; then the
+    weights and the graph are renamed into place. A kill between those two
+    renames leaves the ``.new`` folder: ``ExportedModel`` refuses the pair
+    while it is there, and the next export of ``path`` moves the rest in first.
     """
     ov = export_openvino.openvino_module()
     export_openvino.check_precision(precision)
     if precision == "int8" and not calibration:
         raise ValueError("An int8 OpenVINO export needs calibration images (--calibration-data PATH).")
-    model = export_openvino.convert(
-        serve, signature, form,
-        write_savedmodel=lambda folder: _write_savedmodel_folder(graph, serve, signature, folder),
-        onnx_proto=lambda: rewritten_onnx_proto(serve, signature, group_norms=group_norms))
-    if precision == "int8":
-        model = export_openvino.quantize(model, calibration, ignored_patterns)
-    if metadata is not None:
-        model.set_rt_info(json.dumps(metadata), [METADATA_KEY])
     path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    folder = pathlib.Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
-    try:
-        ov.save_model(model, os.fspath(folder / "model.xml"), compress_to_fp16=False)
-        _replace_pair([(folder / "model.bin", openvino_weights_file(path)), (folder / "model.xml", path)])
-    finally:
-        shutil.rmtree(folder, ignore_errors=True)
+    with files.atomic_files(*export_files("openvino", path)) as folder:
+        model = export_openvino.convert(
+            serve, signature, form, scratch=folder,
+            write_savedmodel=lambda scratch: _write_savedmodel_folder(graph, serve, signature, scratch),
+            onnx_proto=lambda: rewritten_onnx_proto(serve, signature, group_norms=group_norms))
+        if precision == "int8":
+            model = export_openvino.quantize(model, calibration, ignored_patterns)
+        if metadata is not None:
+            model.set_rt_info(json.dumps(metadata), [METADATA_KEY])
+        ov.save_model(model, os.fspath(folder / path.name), compress_to_fp16=False)
     return path
-
-
-def _replace_pair(moves):
-    """Renames each (source, target) in order; if a later rename fails, the earlier targets get their old files back."""
-    done = []
-    try:
-        for source, target in moves:
-            backup = None
-            if target.exists():
-                backup = target.with_name(f".{target.name}.old")
-                os.replace(target, backup)
-            done.append((target, backup))
-            os.replace(source, target)
-    except BaseException:
-        for target, backup in reversed(done):
-            if backup is not None:
-                os.replace(backup, target)
-            elif target.exists():
-                target.unlink()
-        raise
-    for _, backup in done:
-        if backup is not None and backup.exists():
-            backup.unlink()

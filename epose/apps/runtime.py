@@ -24,6 +24,7 @@ from epose.apps.export_format import DEFAULT_NMS, METADATA_KEY, detect_format, m
 from epose.apps.runs import object_cubes
 from epose.core.cli import InputError
 from epose.core.config import ModelConfig
+from epose.core.files import unfinished_replacement
 from epose.core.outputs import PREDICTION_OUTPUTS
 
 
@@ -159,6 +160,8 @@ class ExportedModel:
             threshold (lower-scored detections are masked with -1), and a
             threshold below the graph's raises ``LowerThresholdError``: the
             graph has already dropped those detections.
+            An OpenVINO IR whose replacement a kill interrupted (its ``.xml`` and
+            ``.bin`` may not match) raises ``epose.core.cli.InputError``.
         providers: ONNX Runtime execution providers (default CPU).
         num_threads: int or None. Threads of ONNX Runtime / TFLite / OpenVINO.
         spin: bool. Let ONNX Runtime's threads spin between operators, its own
@@ -177,6 +180,12 @@ class ExportedModel:
         if not self.path.exists():
             raise FileNotFoundError(f"Exported model {str(self.path)!r} does not exist.")
         self.format = detect_format(self.path)
+        pending = unfinished_replacement(self.path) if self.format == "openvino" else None
+        if pending is not None:  # epose.apps.export_writers.write_openvino: .bin moved in, .xml not yet
+            raise InputError(
+                f"{self.path}: the export that replaced it was stopped between its .bin and its .xml ({pending.name} "
+                f"is left beside it), so the two may not match; export it again, which first completes that "
+                f"replacement.")
         self.metadata = read_metadata(self.path, self.format)
         self.nms = self.metadata.get("nms", DEFAULT_NMS[self.format])
         self.precision = self.metadata.get("precision", "f32")

@@ -24,7 +24,9 @@ ball, whichever is longest), or with ``symmetry_order`` n >= 2 as the n - 1 turn
 discrete n-fold symmetry about that axis (the lego brick's quarter turns about its studs).
 
 A run writes into ``DIR.tmp-XXXX`` and renames it to DIR at the end; the marker
-``DIR/synthetic_info.yml`` (the generation settings) is written last. The temporary folder
+``DIR/synthetic_info.yml`` (the generation settings) is written last. A kill while the rename
+replaces a dataset (``--overwrite``, ``epose.core.files.replace_directory``) leaves the old one
+as ``.DIR.XXXX.old``, which the next run puts back before it looks at DIR. The temporary folder
 holds its writer's PID (``epose.core.locks.claim_folder``) and the mesh copies pybullet
 loads, so the next run removes what a killed run left (``remove_dead_writers``), and
 nothing of a run stays elsewhere.
@@ -397,6 +399,8 @@ def generate_dataset(out, spec: DatasetSpec, overwrite: bool = False, progress=N
     """
     validate(spec)
     out = pathlib.Path(out).expanduser().absolute()
+    # An --overwrite killed between its two renames left the old dataset as a backup: put back first.
+    files.clear_leftovers(out)
     check_target(out, overwrite)
     out.parent.mkdir(parents=True, exist_ok=True)
     locks.remove_dead_writers(out.parent.glob(f"{glob.escape(out.name)}.tmp-*"))
