@@ -9,9 +9,11 @@ those of ``train.py`` (``generators.registry``).
     python debug.py --out debug_images --num-images 8 --anchors linemod PATH --object-id 8
     python debug.py occlusion PATH --draw-2d-bboxes
 
-Options may come before or after the dataset subcommand. Exit codes
-(``epose.core.cli``): 0; 2 for bad input (one message on stderr, also for an
-unreadable image or an ``--out`` that cannot be written); 130 on Ctrl-C.
+Options may come before or after the dataset subcommand. An image that
+cannot be read is skipped with a warning that counts it, and the next
+readable one is drawn. Exit codes (``epose.core.cli``): 0; 2 for bad input
+(one message on stderr, also for an ``--out`` that cannot be written or a
+split of which no image can be read); 130 on Ctrl-C.
 """
 
 from __future__ import annotations
@@ -97,24 +99,42 @@ def draw(generator, image_rgb, annotations, camera_matrix, args):
     return canvas
 
 
+def readable_images(generator, count):
+    """(index, image, mask) of the first ``count`` readable images, in order.
+
+    An image that cannot be read is skipped with the generator's warning and
+    counted in ``generator.unreadable`` (``load_readable_group``); raises
+    ``OSError`` only when none can be read.
+    """
+    index = 0
+    for _ in range(min(count, generator.size())):
+        (image,), (mask,), (used,) = generator.load_readable_group([index])
+        if used < index:  # wrapped around: none after ``index`` can be read
+            return
+        yield used, image, mask
+        index = used + 1
+        if index == generator.size():
+            return
+
+
 def run(generator, args):
     """Writes the PNG files; returns their paths."""
     os.makedirs(args.out, exist_ok=True)
     written = []
-    for i in range(min(args.num_images, generator.size())):
-        image = generator.load_image(i)
+    for i, image, mask in readable_images(generator, args.num_images):
         annotations = generator.load_annotations(i)
         camera_matrix = generator.load_camera_matrix(i)
         rng = np.random.default_rng((args.seed, i))
         augmented, augmented_annotations = generator.random_transform_group_entry(
-            image.copy(), generator.load_annotations(i), generator.load_mask(i), camera_matrix, rng
+            image.copy(), generator.load_annotations(i), mask, camera_matrix, rng
         )
         for tag, img, ann in (("loaded", image, annotations), ("augmented", augmented, augmented_annotations)):
             path = os.path.join(args.out, f"{i:04d}_{tag}.png")
             if not cv2.imwrite(path, draw(generator, img, ann, camera_matrix, args)):
                 raise OSError(f"cannot write {path} (is --out {args.out!r} a writable folder?)")
             written.append(path)
-    print(f"Wrote {len(written)} images to {args.out}")
+    skipped = f"; skipped {len(generator.unreadable)} unreadable images" if generator.unreadable else ""
+    print(f"Wrote {len(written)} images to {args.out}{skipped}")
     return written
 
 

@@ -5,12 +5,13 @@ weights on a synthetic Linemod dataset of one object (the bunny, id 6, an
 asymmetric shape), rendered once with a fixed seed, for a budget of ``--minutes`` of training
 time, evaluating the held-out images after every epoch (a learning curve).
 A short probe first measures the step time, so that the warm-up + cosine
-schedule spans the budget; the run stops at the budget in any case.
+schedule spans the budget (``--steps N`` fixes its length instead, the same on
+every machine); the run stops at the budget in any case.
 
 Written to ``--out``: ``learning.json`` (held-out figures per variant, the
 curve, the exact ``train.py`` command) and ``learning.png`` (the curves).
 
-    python benchmark.py learning [--minutes 30] [--variant base ...] [--out DIR] [--full]
+    python benchmark.py learning [--minutes 30] [--steps N] [--variant base ...] [--out DIR] [--full]
 
 The CPU protocol trains at 256 px, batch 4, on 800 training images (200
 held out); ``--full`` is the 512 px protocol for a GPU (1600 / 400 images,
@@ -37,6 +38,7 @@ import keras
 from epose.apps.training import train
 from epose.apps.training.recipe import recipe_flags, warmup_steps
 from epose.apps.training.run import TRACE_FIRST_MIN_STEPS
+from epose.core.files import write_atomically
 from eval.plots import plot_learning_curves
 
 PROTOCOLS = {
@@ -258,16 +260,23 @@ def _figures(logs, clock, minutes) -> dict:
             "curve_translation_error_mm": [point[4] for point in clock.curve]}
 
 
-def run_variant(name, protocol, seed, minutes, out) -> dict:
-    """Renders the variant's data if needed, probes the step time, trains for the budget,
-    returns the held-out figures."""
+def run_variant(name, protocol, seed, minutes, out, steps=None) -> dict:
+    """Renders the variant's data if needed, sets the schedule's length, trains for the budget,
+    returns the held-out figures.
+
+    ``steps``: the schedule's length in steps (rounded up to whole epochs); None: as many as a
+    probe of the step time says fit in ``minutes``. A fixed length makes a run repeat the same
+    schedule on any machine and under any load; the budget still stops it.
+    """
     variant = VARIANTS[name]
     data = dataset(out, protocol, seed, variant.get("data", "linemod"))
-    probe = step_seconds(variant, protocol, data, seed)
-    gc.collect()
-    keras.backend.clear_session()
+    probe = None
+    if steps is None:
+        probe = step_seconds(variant, protocol, data, seed)
+        gc.collect()
+        keras.backend.clear_session()
     steps_per_epoch = variant.get("steps_per_epoch") or training_images(data, variant) // protocol["batch_size"]
-    total = max(int(minutes * 60.0 / probe), steps_per_epoch)
+    total = max(steps if steps is not None else int(minutes * 60.0 / probe), steps_per_epoch)
     # A variant with its own length keeps it; --minutes then only caps it.
     epochs = variant.get("epochs") or max(1, math.ceil(total / steps_per_epoch))
     extra = []
@@ -277,12 +286,14 @@ def run_variant(name, protocol, seed, minutes, out) -> dict:
     # A rerun of a variant replaces its earlier run (the benchmark owns its output folder).
     shutil.rmtree(run_dir, ignore_errors=True)
     argv = _argv(variant, protocol, data, seed, epochs, steps_per_epoch, run_dir, extra)
-    print(f"[{name}] step {probe:.2f} s -> {epochs} epochs x {steps_per_epoch} steps: "
+    length = f"step {probe:.2f} s" if probe is not None else f"--steps {steps}"
+    print(f"[{name}] {length} -> {epochs} epochs x {steps_per_epoch} steps: "
           f"{shlex.join(['python', 'train.py', *argv])}", flush=True)
     clock = Clock(budget_s=minutes * 60.0)
     result = train(argv, extra_callbacks=[clock])
     figures = _figures(clock.last_logs, clock, minutes)
-    figures.update(command=shlex.join(["python", "train.py", *argv]), probe_step_seconds=round(probe, 3),
+    figures.update(command=shlex.join(["python", "train.py", *argv]),
+                   probe_step_seconds=None if probe is None else round(probe, 3), planned_steps=epochs * steps_per_epoch,
                    paper_ADD_S=variant["paper"], what=variant["what"], exit_code=result.exit_code)
     return figures
 
@@ -301,9 +312,14 @@ def parse_args(argv=None):
     parser.add_argument("--out", default="benchmark_results/learning", help="output folder")
     parser.add_argument("--full", action="store_true", help="the 512 px protocol (for a GPU)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the data, the weights and the order")
+    parser.add_argument("--steps", type=int, default=None,
+                        help="length of the learning-rate schedule in steps (whole epochs); default: what a probe "
+                             "of the step time says fits in --minutes, which then still caps the run")
     args = parser.parse_args(argv)
     if not args.minutes > 0:
         parser.error(f"--minutes must be > 0, got {args.minutes}")
+    if args.steps is not None and args.steps < 1:
+        parser.error(f"--steps must be >= 1, got {args.steps}")
     return args
 
 
@@ -315,9 +331,9 @@ def main(argv=None) -> int:
     report_path = out / "learning.json"
     report = json.loads(report_path.read_text()) if report_path.is_file() else {"variants": {}}
     for name in args.variant or ["base"]:
-        report["variants"][name] = dict(run_variant(name, protocol, args.seed, args.minutes, out),
+        report["variants"][name] = dict(run_variant(name, protocol, args.seed, args.minutes, out, args.steps),
                                         protocol=protocol, seed=args.seed, cpus=os.cpu_count())
-        report_path.write_text(json.dumps(report, indent=2))
+        write_atomically(report_path, json.dumps(report, indent=2))  # a kill keeps the earlier variants
         plot(report["variants"], out / "learning.png")
         figures = report["variants"][name]
         print(f"[{name}] held-out ADD(-S) {figures['ADD(-S)']} after {figures['steps']} steps "

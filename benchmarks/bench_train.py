@@ -167,8 +167,9 @@ def main(argv=None):
             print(f"batch {batch} {precision}: done", flush=True)
     print("\n".join(report(results)))
     if args.json:
-        with open(args.json, "w", encoding="utf-8") as handle:
-            json.dump(results, handle, indent=2)
+        from epose.core.files import write_atomically
+
+        write_atomically(args.json, json.dumps(results, indent=2))
     return 0
 
 

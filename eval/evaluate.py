@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from epose.core import geometry
+from epose.core.files import write_atomically
 from epose.core.outputs import EVALUATION_SCORE_THRESHOLD, MAX_DETECTIONS
 from eval import metrics
 from eval.aggregate import ClassMatches, Thresholds, aggregate, size_errors
@@ -190,7 +191,7 @@ def evaluate(prediction_model, generator, score_threshold=EVALUATION_SCORE_THRES
         save_path: folder for images with ground-truth (green) and predicted
             (blue) 3D cubes, ``<index>.png``; None: no images.
         report_path: JSON file for the returned dict; None: none.
-        plot_path: PNG file of ADD(-S) and ADD-S accuracy against threshold.
+        plot_path: PNG file of ADD(-S) and ADD-S accuracy against threshold (replaced whole or not at all).
         max_images: int or None. Evaluate only the first images.
         max_detections: int. Best detections kept per image (100).
         symmetric_classes: labels or names of symmetric classes; None: from
@@ -256,5 +257,13 @@ def evaluate(prediction_model, generator, score_threshold=EVALUATION_SCORE_THRES
     if report_path is not None:
         write_report(result, report_path)
     if plot_path is not None:
-        cv2.imwrite(str(plot_path), plot_accuracy_curves(result))
+        _write_png(plot_path, plot_accuracy_curves(result))
     return result
+
+
+def _write_png(path, image_bgr) -> None:
+    """Writes a BGR image as a PNG file, whole or not at all (an existing file is kept on failure)."""
+    ok, encoded = cv2.imencode(".png", image_bgr)
+    if not ok:
+        raise OSError(f"cannot encode the {image_bgr.shape} image as PNG for {path}")
+    write_atomically(path, encoded.tobytes())

@@ -122,7 +122,8 @@ def _read_json_object(path):
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as error:
-        raise BadInput(f"Config file {str(path)!r} is not valid JSON: {error}.") from error
+        raise BadInput(f"Config file {str(path)!r} is not valid JSON: {error}; restore it from a copy, or give "
+                       "the weights file itself and a complete config with --config") from error
     if not isinstance(data, dict):
         raise BadInput(f"Config file {str(path)!r} must hold a JSON object.")
     return data

@@ -41,6 +41,10 @@ def test_options_default_to_the_base_variant_and_refuse_a_zero_budget(capsys):
     with pytest.raises(SystemExit):
         bench_learning.parse_args(["--minutes", "0"])
     assert "--minutes must be > 0" in capsys.readouterr().err
+    assert args.steps is None and bench_learning.parse_args(["--steps", "4000"]).steps == 4000
+    with pytest.raises(SystemExit):
+        bench_learning.parse_args(["--steps", "0"])
+    assert "--steps must be >= 1" in capsys.readouterr().err
 
 
 def test_each_variant_is_a_train_py_command_on_its_dataset():

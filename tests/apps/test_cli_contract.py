@@ -20,6 +20,7 @@ import time
 import pytest
 
 from tests._linemod_fixture import make_linemod
+from tests._processes import dead_pid
 
 PROJECT_ROOT = pathlib.Path(__file__).resolve().parents[2]
 CAMERA = "572.4114,573.57043,325.2611,242.04899"
@@ -71,12 +72,6 @@ def _ctrl_c_as_in_a_terminal():
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
-def _dead_pid():
-    process = subprocess.Popen([sys.executable, "-c", "pass"])
-    process.wait()
-    return process.pid
-
-
 # === debug.py ===
 
 
@@ -94,15 +89,23 @@ def test_debug_options_after_the_dataset_and_bad_outputs(data, tmp_path, env):
     assert taken.read_bytes() == b"keep"
 
 
-def test_debug_unreadable_image_names_the_file(data, tmp_path, env):
+def test_debug_skips_and_counts_an_unreadable_image_and_refuses_a_split_of_none(data, tmp_path, env):
     damaged = tmp_path / "damaged"
     shutil.copytree(data, damaged)
-    (damaged / "data" / "01" / "rgb" / "0000.png").write_bytes(b"not a png")
-    done = run(env, "debug.py", "--out", tmp_path / "out", "--num-images", "1", "linemod", damaged, "--object-id", "1")
-    if done.returncode == 0:  # a generator that checks its images when built skips it, and says so
-        assert "skip" in done.stderr.lower() and "Traceback" not in done.stderr, done.stderr
-    else:
-        bad(done, "debug.py", "Cannot read the image", "0000.png", "replace it")
+    rgb = damaged / "data" / "01" / "rgb"
+    (rgb / "0000.png").write_bytes(b"not a png")  # read only when drawn: after the generator is built
+    out = tmp_path / "out"
+    done = run(env, "debug.py", "--out", out, "--num-images", "1", "linemod", damaged, "--object-id", "1")
+    assert done.returncode == 0 and "Traceback" not in done.stderr, done.stderr[-3000:]
+    assert "skipped image 0: Cannot read the image" in done.stderr and "0000.png" in done.stderr, done.stderr
+    assert "1 of 3 images skipped" in done.stderr, done.stderr
+    assert "Wrote 2 images" in done.stdout and "skipped 1 unreadable images" in done.stdout, done.stdout
+    assert sorted(p.name for p in out.iterdir()) == ["0001_augmented.png", "0001_loaded.png"]  # the next one
+
+    for image in rgb.iterdir():
+        image.write_bytes(b"not a png")
+    bad(run(env, "debug.py", "--out", tmp_path / "none", "linemod", damaged, "--object-id", "1"), "debug.py",
+        "none of the 3 images can be read", "Cannot read the image", "replace it", alone=False)
 
 
 # === evaluate.py and inference.py (checked before TensorFlow loads) ===
@@ -143,7 +146,7 @@ def test_benchmark_lists_its_benchmarks(env):
 def test_synthetic_writer_interrupted_leaves_nothing_and_clears_a_dead_writers_folder(tmp_path, env):
     dead = tmp_path / "ds.tmp-dead"
     (dead / "data").mkdir(parents=True)
-    (dead / ".owner").write_text(json.dumps({"pid": _dead_pid(), "host": socket.gethostname()}))
+    (dead / ".owner").write_text(json.dumps({"pid": dead_pid(), "host": socket.gethostname()}))
     command = [sys.executable, "-m", "generators.synthetic", "--out", str(tmp_path / "ds"), "--num-images", "500",
                "--objects", "duck", "--width", "160", "--height", "120", "--quiet"]
     process = subprocess.Popen(command, cwd=PROJECT_ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -242,7 +245,7 @@ def test_train_kill_leftovers_failed_resumes_and_ctrl_c(data, tmp_path, env):
     (run_dir / ".config.json.xy.tmp").write_text("{")
     with open(run_dir / "history.csv", "a", encoding="utf-8") as stream:
         stream.write("1,0.5,0.")
-    (run_dir / ".lock").write_text(json.dumps({"pid": _dead_pid(), "host": socket.gethostname()}))
+    (run_dir / ".lock").write_text(json.dumps({"pid": dead_pid(), "host": socket.gethostname()}))
 
     # A refused value, then a damaged state: exit 2, config.json as it was.
     bad(run(env, "train.py", "--resume", run_dir, "--workers", "-1"), "train.py", "--workers must be >= 0",
@@ -335,3 +338,106 @@ def test_the_readme_options_after_the_dataset_parse_and_help_says_so(data, tmp_p
     for script in ("train.py", "evaluate.py"):
         done = run(env, script, "linemod", "-h")
         assert done.returncode == 0 and "before or after the dataset" in done.stdout, done.stderr[-2000:]
+
+
+# === Issue 12 gaps: damaged run config, in-graph NMS threshold, NaN poses, outputs under a file ===
+
+
+def test_a_truncated_config_json_in_a_run_folder_is_named_before_a_model_is_built(data, tmp_path, env):
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "config.json").write_text('{"format": "epose-keras-run", "model": {"phi": 0, "num_cl')
+    (run_dir / "phi_0_best.h5").write_bytes(b"never read")  # a name resolve_weights looks for
+    config = run_dir / "config.json"
+    done = run(env, "evaluate.py", "--weights", run_dir, "linemod", data, "--object-id", "1")
+    bad(done, "evaluate.py", str(config), "is not valid JSON", "--config", alone=False)
+    assert "Evaluating" not in done.stdout
+    image = data / "data" / "01" / "rgb" / "0000.png"
+    done = run(env, "inference.py", "--weights", run_dir, "--camera-matrix", CAMERA, "--input", image,
+               "--output", tmp_path / "o")
+    bad(done, "inference.py", str(config), "is not valid JSON", "--config", alone=False)
+    done = run(env, "-m", "efficientpose.export", "--weights", run_dir, "--format", "onnx",
+               "--output", tmp_path / "m.onnx")
+    bad(done, "python -m efficientpose.export", str(config), "is not valid JSON", "--config", alone=False)
+    # Nothing written, the run folder as it was.
+    assert sorted(os.listdir(tmp_path)) == ["run"] and sorted(os.listdir(run_dir)) == ["config.json", "phi_0_best.h5"]
+
+
+def _onnx_with_graph_nms(path, score_threshold):
+    """The smallest ONNX file carrying an export's metadata: in-graph NMS at ``score_threshold``, no graph."""
+    import onnx
+
+    from epose.apps.detection_filter import DEFAULT_FILTER
+    from epose.apps.export_format import METADATA_KEY
+
+    metadata = {"format": "onnx", "nms": "graph", "precision": "f32", "class_names": {"0": "ape"}, "cubes": {},
+                "image_size": 128, "outputs": ["boxes", "scores", "labels", "rotations", "translations"],
+                "filter": dict(DEFAULT_FILTER, score_threshold=score_threshold), "model_config": None}
+    model = onnx.helper.make_model(onnx.helper.make_graph([], "epose", [], []))
+    onnx.helper.set_model_props(model, {METADATA_KEY: json.dumps(metadata)})
+    onnx.save(model, str(path))
+    return path
+
+
+def test_an_onnx_export_with_graph_nms_refuses_a_lower_score_threshold(data, tmp_path, env):
+    pytest.importorskip("onnx")
+    from epose.apps.runtime import ExportedModel, LowerThresholdError
+
+    exported = _onnx_with_graph_nms(tmp_path / "m.onnx", 0.5)
+    advice = "Export again with --score-threshold 0.1, or with --nms numpy"
+    with pytest.raises(LowerThresholdError, match=r"filters its detections in the graph at score 0.5.*" + advice):
+        ExportedModel(exported, score_threshold=0.1)
+    image = data / "data" / "01" / "rgb" / "0000.png"
+    done = run(env, "inference.py", "--weights", exported, "--camera-matrix", CAMERA, "--input", image,
+               "--output", tmp_path / "o", "--score-threshold", "0.1")
+    bad(done, "inference.py", f"{exported} filters its detections in the graph at score 0.5",
+        "a lower score threshold (0.1) cannot bring back", advice, "a threshold of at least 0.5", alone=False)
+    assert sorted(os.listdir(tmp_path)) == ["m.onnx"]
+
+
+def test_a_nan_pose_is_skipped_and_counted_by_debug_and_evaluate(data, tmp_path, env):
+    from tests.data.test_bad_input import _edit_yaml
+
+    spoiled = tmp_path / "spoiled"
+    shutil.copytree(data, spoiled)
+    scene = spoiled / "data" / "01"
+
+    def spoil(gt):
+        for image_id in (1, 3):  # one train image (0, 1, 2) and the only test image (3)
+            gt[image_id][0]["cam_t_m2c"][2] = float("nan")
+
+    _edit_yaml(scene / "gt.yml", spoil)
+    reason = "(NaN or infinite cam_R_m2c / cam_t_m2c in gt.yml)"
+    out = tmp_path / "out"
+    done = run(env, "debug.py", "--out", out, "linemod", spoiled, "--object-id", "1")
+    assert done.returncode == 0 and "Traceback" not in done.stderr, done.stderr[-3000:]
+    assert f"skipped 1 of 3 images of {scene} {reason}, e.g. image ids [1]" in done.stderr, done.stderr
+    # The two others drawn (generator indices 0 and 1: image ids 0 and 2), nothing of the NaN pose.
+    assert "Wrote 4 images" in done.stdout and len(list(out.iterdir())) == 4, done.stdout
+
+    weights = _truncated_h5(tmp_path)
+    done = run(env, "evaluate.py", "--weights", weights, "--phi", "0", "linemod", spoiled, "--object-id", "1")
+    bad(done, "evaluate.py", f"No usable image in {scene / 'test.txt'}", "NaN or infinite cam_R_m2c", alone=False)
+    assert f"skipped 1 of 1 images of {scene} {reason}, e.g. image ids [3]" in done.stderr, done.stderr
+    # With a second test image the NaN one is left out and counted before the model is loaded.
+    (scene / "test.txt").write_text("0002\n0003\n")
+    done = run(env, "evaluate.py", "--weights", weights, "--phi", "0", "linemod", spoiled, "--object-id", "1")
+    assert f"skipped 1 of 2 images of {scene} {reason}, e.g. image ids [3]" in done.stderr, done.stderr
+    bad(done, "evaluate.py", f"--weights {weights}", "truncated file", alone=False)  # the model comes next
+
+
+def test_evaluate_refuses_every_output_under_a_file_before_any_work(data, tmp_path, env):
+    from epose.apps.evaluate_cli import OUTPUTS
+
+    taken = tmp_path / "taken"
+    taken.write_bytes(b"keep")
+    folder = tmp_path / "dataset"  # the dataset folder is checked to exist, and read only after the outputs
+    folder.mkdir()
+    linemod = ["linemod", data, "--object-id", "1"]
+    datasets = {"--submission": ["nuscenes", folder], "--bop-csv": ["bop", folder], "--kitti-labels": ["kitti", folder]}
+    for _, option, example in OUTPUTS:
+        target = taken / (example or "out")
+        done = run(env, "evaluate.py", "--weights", tmp_path / "w.h5", *datasets.get(option, linemod), option, target)
+        bad(done, "evaluate.py", f"{option} {target}: {taken} is a file, not a folder; give a path under a folder")
+    assert taken.read_bytes() == b"keep" and sorted(os.listdir(tmp_path)) == ["dataset", "taken"]
+    assert not os.listdir(folder)

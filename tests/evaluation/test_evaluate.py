@@ -197,3 +197,23 @@ def test_report_is_strict_json_and_the_summary_has_a_row_per_class(tmp_path):
     assert report["per_class"]["0"]["num_annotations"] == 2
     rows = format_summary(result).splitlines()
     assert rows[1].startswith("ape") and rows[2].startswith("overall") and "0.5000" in rows[2]
+
+
+def test_the_plot_is_a_whole_png_and_a_failed_write_keeps_the_old_one(detector, tmp_path, monkeypatch):
+    import cv2
+
+    from epose.core import files
+
+    path = tmp_path / "accuracy.png"
+    evaluate(detector, OneImageGenerator(), symmetric_classes=[], plot_path=path)
+    written = path.read_bytes()
+    assert cv2.imdecode(np.frombuffer(written, np.uint8), cv2.IMREAD_COLOR).shape == (480, 1100, 3)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["accuracy.png"]  # no temporary left
+
+    def fail(source, target):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(files.os, "replace", fail)
+    with pytest.raises(OSError, match="disk full"):
+        evaluate(detector, OneImageGenerator(), symmetric_classes=[], plot_path=path)
+    assert path.read_bytes() == written and sorted(p.name for p in tmp_path.iterdir()) == ["accuracy.png"]
