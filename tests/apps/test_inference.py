@@ -211,6 +211,45 @@ def test_read_cubes_json_in_canonical_order(tmp_path):
         inf.read_cubes(path, NUM_CLASSES)
 
 
+def test_ctrl_c_writes_the_predictions_so_far_and_exits_130_with_one_line(run_folder, tmp_path):
+    import os
+    import pathlib
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    frames = tmp_path / "frames"
+    (first,) = write_images(frames, sizes=((96, 128),))
+    for k in range(1, 400):  # more frames than the run reaches before the Ctrl-C
+        (frames / f"{k:04d}.png").write_bytes(first.read_bytes())
+    out = tmp_path / "out"
+    root = pathlib.Path(__file__).resolve().parents[2]
+    process = subprocess.Popen(
+        [sys.executable, "inference.py", "--weights", str(run_folder[0]), "--input", str(frames), "--camera-matrix",
+         CAMERA_FLAG, "--output", str(out), "--no-progress"],
+        cwd=root, env=dict(os.environ, TF_CPP_MIN_LOG_LEVEL="3"), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True,
+        # SIGINT's default action in the child, as in a terminal (a background shell may ignore it).
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        deadline = time.time() + 180
+        while len(list(out.glob("*.png"))) < 2 and process.poll() is None and time.time() < deadline:
+            time.sleep(0.05)
+        assert process.poll() is None, process.communicate()[1][-3000:]
+        process.send_signal(signal.SIGINT)
+        _, err = process.communicate(timeout=120)
+    finally:
+        process.kill()
+    assert process.returncode == 130, err[-3000:]
+    assert "Traceback" not in err
+    report = _predictions(out)
+    count = report["summary"]["images"]
+    assert report["summary"]["interrupted"] and 2 <= count < 400 and len(report["images"]) == count
+    assert err.strip().splitlines()[-1] == (f"inference.py: stopped; the predictions of the {count} images before "
+                                           f"are in {out / 'predictions.json'}")
+
+
 def test_a_run_folder_draws_its_own_cubes_unless_cubes_are_given(run_folder, images, tmp_path):
     common = ["--weights", str(run_folder[0]), "--input", str(images[0]), "--camera-matrix", CAMERA_FLAG,
               "--output", str(tmp_path / "o")]

@@ -337,7 +337,11 @@ def test_killed_run_never_looks_complete(tmp_path):
     out = tmp_path / "ds"
     command = [sys.executable, "-m", "generators.synthetic", "--out", str(out), "--num-images", "500",
                "--width", "160", "--height", "120", "--quiet"]
-    process = subprocess.Popen(command, cwd=PROJECT_ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    # Its own temporary folder: a kill must leave nothing in it either (the mesh scratch lives in the run's folder).
+    scratch = tmp_path / "scratch"
+    scratch.mkdir()
+    process = subprocess.Popen(command, cwd=PROJECT_ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                               env={**os.environ, "TMPDIR": str(scratch)})
     try:
         deadline = time.time() + 30
         while not list(tmp_path.glob("ds.tmp-*/data/01/rgb/0001.png")) and time.time() < deadline:
@@ -352,6 +356,9 @@ def test_killed_run_never_looks_complete(tmp_path):
     assert synthetic.main(["--out", str(out), "--num-images", "1", "--objects", "duck",
                            "--width", "160", "--height", "120", "--quiet"]) == 0
     assert synthetic.is_complete(out)
+    # The rerun removed the dead writer's folder; the killed run left nothing in its temporary folder.
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["ds", "scratch"]
+    assert list(scratch.iterdir()) == []
 
 
 def test_refuses_to_overwrite_unless_asked(tmp_path, capsys):

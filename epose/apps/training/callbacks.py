@@ -24,8 +24,10 @@ import math
 import os
 import pathlib
 import shlex
+import signal
 import sys
 import tempfile
+import threading
 import time
 
 import keras
@@ -86,6 +88,59 @@ class NaNGuard(keras.callbacks.Callback):
         if loss is not None and not np.isfinite(float(loss)):
             raise NaNLossError(f"the training loss became {float(loss)} at epoch {self.epoch + 1}, "
                                f"batch {batch + 1}")
+
+
+class InterruptBetweenSteps(keras.callbacks.Callback):
+    """Turns the first Ctrl-C of ``fit`` into a KeyboardInterrupt raised between two steps.
+
+    Raised where the signal lands, a KeyboardInterrupt can interrupt
+    TensorFlow's own Python code halfway (a data iterator's next element, a
+    traced call) while its threads still work, and unwinding from there can
+    end the process in native code instead of with exit 130. Here the first
+    SIGINT only asks for the stop: it is raised at the end of the step in
+    progress, or before the next epoch if it came during an epoch's end
+    (evaluation, checkpoints), so that epoch's files are written first. A
+    second Ctrl-C acts at once (the handler before is back).
+
+    Use it as a context manager around ``fit`` (it takes SIGINT in the main
+    thread only, and not where SIGINT is ignored) and pass it in ``callbacks``.
+    """
+
+    def __init__(self):
+        super().__init__()
+        self.requested = False
+        self._previous = None
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            previous = signal.getsignal(signal.SIGINT)
+            if previous not in (signal.SIG_IGN, None):  # None: a handler not set from Python, left alone
+                self._previous = signal.signal(signal.SIGINT, self._on_sigint)
+        return self
+
+    def __exit__(self, *exc):
+        self._restore()
+        return False
+
+    def _restore(self):
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None
+
+    def _on_sigint(self, signum, frame):
+        self.requested = True
+        self._restore()
+        print("Ctrl-C: stopping after this step (Ctrl-C again to stop at once) ...", file=sys.stderr, flush=True)
+
+    def _stop_if_requested(self):
+        if self.requested:
+            raise KeyboardInterrupt
+
+    def on_train_batch_end(self, batch, logs=None):
+        self._stop_if_requested()
+
+    def on_epoch_begin(self, epoch, logs=None):
+        self._stop_if_requested()
 
 
 def format_duration(seconds) -> str:

@@ -13,7 +13,9 @@ multiple of 128, incompatible weights, ...) ends with a message and exit
 code 2 (``EXIT_BAD_INPUT``), checked before any model is built where
 possible; a loss that becomes NaN or infinite stops training with exit
 code 3 (``EXIT_NAN``) and leaves the last good checkpoint in place. Ctrl-C
-ends it with code 130 and one line saying how to resume; the run folder is
+ends it at the end of the step in progress (a second one at once,
+``callbacks.InterruptBetweenSteps``) with code 130 and one line saying how
+to resume; the run folder is
 locked while the run lasts (``resume.locked_run_folder``), and a resumed run
 rewrites ``config.json`` only once an epoch has finished, so a resume that
 fails leaves it as it was.
@@ -35,7 +37,8 @@ from epose.apps.cli_contract import run_cli
 from epose.apps.runs import (CHECKPOINT_DIR, CONFIG_FILE, RUN_FORMAT, RUN_VERSION, STATE_FILE, BadInput, cubes_record,
                              read_state)
 from epose.apps.training import network
-from epose.apps.training.callbacks import HISTORY_FILE, NaNLossError, Progress, create_callbacks, monitors
+from epose.apps.training.callbacks import (HISTORY_FILE, InterruptBetweenSteps, NaNLossError, Progress,
+                                          create_callbacks, monitors)
 from epose.apps.training.cli import ORIGINAL_STEPS, parse_args
 from epose.apps.training.distribute import create_strategy, is_chief, set_precision, sharded_batches
 from epose.apps.training.recipe import warmup_steps
@@ -182,12 +185,14 @@ def _fit(model, data, validation_generator, args, callbacks, run_dir, initial_ep
         network.trace_training_step(model, data[0])
         print(f"Traced in {time.monotonic() - start:.1f} s.", flush=True)
     try:
-        history = model.training.fit(
-            data, epochs=args.epochs, initial_epoch=initial_epoch, verbose=verbose, callbacks=callbacks,
-            # A PyDataset knows its length; the sharded multi-worker stream is endless.
-            steps_per_epoch=None if isinstance(data, StepDataset) else args.steps,
-            validation_data=validation_generator if args.compute_val_loss else None,
-        )
+        with InterruptBetweenSteps() as interrupt:
+            history = model.training.fit(
+                data, epochs=args.epochs, initial_epoch=initial_epoch, verbose=verbose,
+                callbacks=[*callbacks, interrupt],
+                # A PyDataset knows its length; the sharded multi-worker stream is endless.
+                steps_per_epoch=None if isinstance(data, StepDataset) else args.steps,
+                validation_data=validation_generator if args.compute_val_loss else None,
+            )
     except NaNLossError as error:
         last = read_state(run_dir)
         where = (f"the last good checkpoint is {run_dir / CHECKPOINT_DIR / last['weights']} (after epoch "
