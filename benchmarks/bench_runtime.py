@@ -34,7 +34,8 @@ in numpy for TFLite and for the detector. Weights are random unless
 ``--weights`` gives a trained phi-0 file (then random scores leave no
 detection above 0.5 and postprocessing measures its fixed cost only).
 
-    python benchmark.py runtime [--runs 15] [--runtimes keras,onnxruntime,tflite,openvino-f32,openvino-int8] [--json runtime.json]
+    python benchmark.py runtime [--runs 15] [--runtimes keras,onnxruntime,tflite,openvino-f32,openvino-int8]
+        [--int8-ignore REGEX] [--json runtime.json]
 """
 
 from __future__ import annotations
@@ -119,8 +120,12 @@ def _detector_export(detector, runtime, folder):
     return lambda image, camera: runner(image=image)
 
 
-def pipeline(variant, runtime, folder, weights=None, calibration_images=CALIBRATION_IMAGES):
+def pipeline(variant, runtime, folder, weights=None, calibration_images=CALIBRATION_IMAGES, int8_ignore=()):
     """(preprocess(rgb) -> (image, camera, scale), network, postprocess) callables.
+
+    ``int8_ignore``: OpenVINO node-name patterns that ``openvino-int8`` leaves in float
+    (``--int8-ignore`` of the export), so that the timed int8 is the one whose accuracy
+    ``benchmark.py precision --int8-ignore`` checks.
 
     Raises:
         ValueError: ``openvino-bf16`` on a CPU without bfloat16 units.
@@ -150,7 +155,8 @@ def pipeline(variant, runtime, folder, weights=None, calibration_images=CALIBRAT
         if precision == "int8":
             calibration = [preprocess(_image(seed))[:2] for seed in range(1, calibration_images + 1)]
         path = export_model(model, "openvino", os.path.join(folder, f"model_{precision}.xml"), precision=precision,
-                            calibration=calibration, batch_size=1)
+                            calibration=calibration, batch_size=1,
+                            int8_ignore=int8_ignore if precision == "int8" else ())
         return ExportedModel(path).predict
 
     if kind == "detector":
@@ -209,7 +215,7 @@ def measure(preprocess, network, postprocess, runs, warmup, rgb, baseline):
 
 
 def run(runs=15, warmup=5, runtimes=RUNTIMES, variants=tuple(VARIANTS), weights=None,
-        calibration_images=CALIBRATION_IMAGES):
+        calibration_images=CALIBRATION_IMAGES, int8_ignore=()):
     """Measures every variant in every runtime.
 
     Returns:
@@ -235,7 +241,7 @@ def run(runs=15, warmup=5, runtimes=RUNTIMES, variants=tuple(VARIANTS), weights=
                 if VARIANTS[variant] == "detector" and runtime in OPENVINO_RUNTIMES:
                     continue
                 try:
-                    parts = pipeline(variant, runtime, folder, weights, calibration_images)
+                    parts = pipeline(variant, runtime, folder, weights, calibration_images, int8_ignore)
                 except ValueError as error:  # bf16 on a CPU without it
                     results["skipped"].append((variant, runtime, str(error)))
                     continue
@@ -257,6 +263,8 @@ def main(argv=None):
     parser.add_argument("--weights", default=None, help="trained phi-0 weights (1 class) instead of random ones")
     parser.add_argument("--calibration-images", type=int, default=CALIBRATION_IMAGES,
                         help=f"openvino-int8: random images to calibrate on (default {CALIBRATION_IMAGES})")
+    parser.add_argument("--int8-ignore", action="append", default=[], metavar="REGEX",
+                        help="openvino-int8: OpenVINO node names left in float (repeatable), as the export's option")
     parser.add_argument("--json", default="runtime.json", help="results file (default runtime.json)")
     args = parser.parse_args(argv)
     from benchmarks.timing import format_row
@@ -271,7 +279,8 @@ def main(argv=None):
         unknown = [w for w in args.variants if not any(w in (v, v.split()[0]) for v in VARIANTS)]
         if unknown:
             parser.error(f"unknown variants {unknown}; choose from {list(VARIANTS)} (or their first words)")
-    results = run(args.runs, args.warmup, runtimes, variants, args.weights, args.calibration_images)
+    results = run(args.runs, args.warmup, runtimes, variants, args.weights, args.calibration_images,
+                  args.int8_ignore)
     baseline = results["baseline"]
     print(format_row("keras.applications.EfficientNetB0 512 (baseline)", baseline))
     print("Each row's ratio is to the B0 baseline timed alternately with it (paired, same load):")
