@@ -80,7 +80,9 @@ def match_to_reference(reference_outputs, outputs, threshold=INFERENCE_SCORE_THR
         total += len(ref_boxes)
         if not len(ref_boxes) or not len(boxes):
             continue
-        iou = box_iou(ref_boxes, boxes)
+        # Inclusive pixel corners (the original's evaluation convention): a box clipped to no area at the
+        # image border still matches its copy, where the continuous IoU of two such boxes is 0.
+        iou = box_iou(ref_boxes, boxes, pixel_offset=1.0)
         iou[ref_labels[:, None] != labels[None, :]] = 0.0
         used = set()
         for i in range(len(ref_boxes)):

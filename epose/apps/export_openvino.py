@@ -23,6 +23,8 @@ import os
 import re
 import tempfile
 
+from epose.core.cli import InputError
+
 GRAPH_FORMS = ("savedmodel", "onnx")
 DEFAULT_GRAPH_FORM = "savedmodel"
 DEVICE = "CPU"
@@ -169,4 +171,16 @@ def quantize(model, batches, ignored_patterns=()):
         raise ValueError("--precision int8 needs NNCF: pip install -e .[openvino]") from error
     dataset = nncf.Dataset(batches, lambda batch: {"image": batch[0], "camera": batch[1]})
     ignored = nncf.IgnoredScope(patterns=list(ignored_patterns), validate=False) if ignored_patterns else None
-    return nncf.quantize(model, dataset, subset_size=len(batches), ignored_scope=ignored)
+    quantized = nncf.quantize(model, dataset, subset_size=len(batches), ignored_scope=ignored)
+    if ignored_patterns:
+        # Nodes left in float can cut through the shapes NNCF rewrites (the detection filter's broadcasts
+        # after the translation head): found here, not when the export is loaded for inference.
+        try:
+            compile_model(quantized, "int8")
+        except RuntimeError as error:
+            detail = " ".join(line.strip() for line in str(error).splitlines() if line.strip())[:300]
+            raise InputError(
+                f"--int8-ignore {' '.join(ignored_patterns)}: the int8 model with these nodes left in float does "
+                f"not compile in OpenVINO ({detail}); name only a head's own layers, e.g. '.*translation_net/.*'"
+            ) from error
+    return quantized

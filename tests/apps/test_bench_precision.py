@@ -19,7 +19,7 @@ def _outputs(boxes, scores, labels, rotations, translations):
 def test_matching_to_f32_by_hand():
     reference = _outputs([[0, 0, 10, 10], [50, 50, 60, 60], [0, 0, 10, 10]], [0.9, 0.8, 0.3], [0, 1, 0],
                          np.zeros((3, 3)), [[0, 0, 1000], [0, 0, 500], [0, 0, 1]])
-    # Box 1 overlaps box 0 with IoU 81 / 100 and is rotated by pi/2 about z (axis-angle / pi = 0.5)
+    # Box 1 overlaps box 0 with IoU 100 / 121 (inclusive pixels) and is rotated by pi/2 about z (axis-angle / pi = 0.5)
     # and moved by (3, 4, 0); the second reference detection (label 1) is found with label 0: no match.
     other = _outputs([[0, 0, 9, 9], [50, 50, 60, 60]], [0.95, 0.7], [0, 0],
                      [[0, 0, 0.5], [0, 0, 0]], [[3, 4, 1000], [0, 0, 500]])
@@ -28,10 +28,18 @@ def test_matching_to_f32_by_hand():
     assert (result["reference_detections"], result["matched"], result["share"]) == (2, 1, 0.5)
     assert math.isclose(result["mean_translation_difference"], 5.0, rel_tol=1e-6)
     assert math.isclose(result["mean_rotation_difference"], 90.0, rel_tol=1e-6)
-    # A detection that overlaps too little (IoU 25 / 175 < 0.5) does not match.
+    # A detection that overlaps too little (IoU 36 / 206 < 0.5) does not match.
     shifted = _outputs([[5, 5, 15, 15]], [0.9], [0], np.zeros((1, 3)), [[0, 0, 1000]])
     assert match_to_reference([reference], [shifted], threshold=0.5)["matched"] == 0
     assert math.isnan(match_to_reference([reference], [shifted], threshold=0.5)["mean_translation_difference"])
+
+
+def test_a_box_clipped_to_no_area_matches_its_copy():
+    # A detection clipped at the image border to zero width: f32 compared with itself reproduces it.
+    outputs = _outputs([[639, 10, 639, 50], [100, 100, 140, 160]], [0.9, 0.8], [0, 0], np.zeros((2, 3)),
+                       [[0, 0, 900], [0, 0, 800]])
+    result = match_to_reference([outputs], [outputs], threshold=0.5)
+    assert (result["reference_detections"], result["matched"], result["share"]) == (2, 2, 1.0)
 
 
 def test_table_lists_skipped_precisions():
