@@ -86,7 +86,9 @@ def match_to_reference(reference_outputs, outputs, threshold=INFERENCE_SCORE_THR
         iou[ref_labels[:, None] != labels[None, :]] = 0.0
         used = set()
         for i in range(len(ref_boxes)):
-            candidates = [j for j in np.argsort(-iou[i]) if j not in used and iou[i, j] >= iou_threshold]
+            # Stable: among equal overlaps (boxes clipped to the same border corner) the earliest wins, so
+            # a detection list compared with itself matches each detection to its own copy.
+            candidates = [j for j in np.argsort(-iou[i], kind="stable") if j not in used and iou[i, j] >= iou_threshold]
             if not candidates:
                 continue
             j = candidates[0]

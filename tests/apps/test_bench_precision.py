@@ -36,10 +36,13 @@ def test_matching_to_f32_by_hand():
 
 def test_a_box_clipped_to_no_area_matches_its_copy():
     # A detection clipped at the image border to zero width: f32 compared with itself reproduces it.
-    outputs = _outputs([[639, 10, 639, 50], [100, 100, 140, 160]], [0.9, 0.8], [0, 0], np.zeros((2, 3)),
-                       [[0, 0, 900], [0, 0, 800]])
+    # Two of them clipped to the same corner are equal boxes: each still matches its own copy.
+    boxes = [[639, 10, 639, 50], [100, 100, 140, 160], [639, 479, 639, 479], [639, 479, 639, 479]]
+    outputs = _outputs(boxes, [0.9, 0.8, 0.7, 0.6], [0, 0, 0, 0], np.zeros((4, 3)),
+                       [[0, 0, 900], [0, 0, 800], [0, 0, 700], [0, 0, 600]])
     result = match_to_reference([outputs], [outputs], threshold=0.5)
-    assert (result["reference_detections"], result["matched"], result["share"]) == (2, 2, 1.0)
+    assert (result["reference_detections"], result["matched"], result["share"]) == (4, 4, 1.0)
+    assert result["mean_translation_difference"] == 0.0 and result["mean_rotation_difference"] == 0.0
 
 
 def test_table_lists_skipped_precisions():
