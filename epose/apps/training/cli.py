@@ -239,9 +239,9 @@ def validate_args(args) -> None:
                            ("--tensorboard-dir", args.tensorboard_dir)):
         if folder:
             check_output_folder(folder, option)
-    if args.weights not in (None, "imagenet") and not os.path.isfile(args.weights):
-        raise BadInput(f"--weights {args.weights!r}: no such file (give an .h5 weights file or 'imagenet')")
     if args.weights not in (None, "imagenet"):
+        if not os.path.isfile(args.weights):
+            raise BadInput(f"--weights {args.weights!r}: no such file (give an .h5 weights file or 'imagenet')")
         with reading(f"--weights {args.weights}", "give a complete weights file"):
             check_weights_file(args.weights)
     if args.weights == "imagenet" and args.phi not in IMAGENET_NOTOP_SHA256:

@@ -71,7 +71,7 @@ def prepare_run_folder(args, writer=True):
                              f"it is damaged; delete {CHECKPOINT_DIR}/{STATE_FILE} and the checkpoint to "
                              "restart the run from epoch 1"):
                 check_weights_file(run_dir / CHECKPOINT_DIR / state["weights"])
-        if state is None:
+        else:
             print(f"{run_dir} has no finished epoch yet (no {CHECKPOINT_DIR}/{STATE_FILE}); starting it from epoch 1.")
         return run_dir, state
     run_dir = pathlib.Path(args.snapshot_path) / dataset_entry(args.dataset_type).run_name(args)
