@@ -4,14 +4,15 @@ A lock is a file created with ``O_CREAT | O_EXCL`` (of two processes creating
 it at once, exactly one succeeds) that holds its owner's record
 ``{"pid", "host", "started"}``. A lock whose owner is gone (same host, PID not
 running) is stale and is taken over; the owner of another host cannot be
-checked and counts as alive. The same record marks the temporary folder of a
-writer (``claim_folder``), so that the next writer removes only the folders of
-dead ones (``remove_dead_writers``), never those of a writer still at work.
+checked and counts as alive. The same record, beside it, marks the temporary
+folder of a writer (``claim_folder``), so that the next writer removes only the
+folders of dead ones (``remove_dead_writers``), never those of a writer still at work.
 """
 
 from __future__ import annotations
 
 import contextlib
+import glob
 import json
 import os
 import pathlib
@@ -137,23 +138,45 @@ class FolderLock:
         return False
 
 
+def owner_file(folder) -> pathlib.Path:
+    """Where the record of the writer of ``folder`` lives: ``.NAME.owner`` beside it.
+
+    Beside, not inside: the record is written before the folder exists and removed
+    after the folder has been renamed to its final name, so that at no moment is
+    there a folder without a record or a finished folder that still holds one.
+    """
+    folder = pathlib.Path(folder)
+    return folder.parent / f".{folder.name}{OWNER_FILE}"
+
+
 def claim_folder(folder) -> pathlib.Path:
-    """Marks a writer's temporary folder as this process's (``OWNER_FILE`` inside); returns the file."""
-    path = pathlib.Path(folder) / OWNER_FILE
+    """Marks ``folder`` (not yet created, or empty) as this process's temporary folder; returns the record.
+
+    The caller creates the folder after this call and removes the record after the
+    folder has been renamed or removed.
+    """
+    path = owner_file(folder)
     path.write_text(json.dumps(owner_record()), encoding="utf-8")
     return path
 
 
-def remove_dead_writers(folders) -> list:
-    """Removes each folder whose ``OWNER_FILE`` names a process that is gone; returns those removed.
+def remove_dead_writers(parent, prefix) -> list:
+    """Removes the temporary folders ``parent/PREFIX*`` of writers that are gone; returns those removed.
 
-    A folder without an owner file is left alone: it may be a live writer's
-    that has not claimed it yet, or something else.
+    A writer is gone when its record (``owner_file``) names a process that no
+    longer runs; its record goes too, also when its folder is gone already (a
+    writer killed after renaming its folder, or before creating it). A folder
+    without a record is left alone: it is not a writer's.
     """
+    parent = pathlib.Path(parent)
     removed = []
-    for folder in folders:
-        record = read_owner(pathlib.Path(folder) / OWNER_FILE)
-        if record is not None and not process_alive(record):
+    for record_path in sorted(parent.glob(f".{glob.escape(prefix)}*{OWNER_FILE}")):
+        record = read_owner(record_path)
+        if record is None or process_alive(record):
+            continue
+        folder = parent / record_path.name[1:-len(OWNER_FILE)]
+        if folder.exists():
             shutil.rmtree(folder, ignore_errors=True)
-            removed.append(pathlib.Path(folder))
+            removed.append(folder)
+        record_path.unlink(missing_ok=True)
     return removed

@@ -27,16 +27,17 @@ A run writes into ``DIR.tmp-XXXX`` and renames it to DIR at the end; the marker
 ``DIR/synthetic_info.yml`` (the generation settings) is written last. A kill while the rename
 replaces a dataset (``--overwrite``, ``epose.core.files.replace_directory``) leaves the old one
 as ``.DIR.XXXX.old``, which the next run puts back before it looks at DIR. The temporary folder
-holds its writer's PID (``epose.core.locks.claim_folder``) and the mesh copies pybullet
-loads, so the next run removes what a killed run left (``remove_dead_writers``), and
-nothing of a run stays elsewhere.
+holds the mesh copies pybullet loads, and the record ``.DIR.tmp-XXXX.owner`` beside it names its
+writer's PID from before the folder exists until after its rename
+(``epose.core.locks.claim_folder``), so the next run removes what a killed run left
+(``remove_dead_writers``), and nothing of a run stays elsewhere.
 """
 
-import glob
 import json
+import os
 import pathlib
+import secrets
 import shutil
-import tempfile
 
 import cv2
 import numpy as np
@@ -403,11 +404,14 @@ def generate_dataset(out, spec: DatasetSpec, overwrite: bool = False, progress=N
     files.clear_leftovers(out)
     check_target(out, overwrite)
     out.parent.mkdir(parents=True, exist_ok=True)
-    locks.remove_dead_writers(out.parent.glob(f"{glob.escape(out.name)}.tmp-*"))
-    tmp = pathlib.Path(tempfile.mkdtemp(prefix=f"{out.name}.tmp-", dir=out.parent))
+    locks.remove_dead_writers(out.parent, f"{out.name}.tmp-")
+    tmp = out.parent / f"{out.name}.tmp-{os.getpid()}-{secrets.token_hex(4)}"
+    # Claimed before it exists and released after the rename: whatever a kill leaves
+    # (a partial folder, or none), a record naming a dead process is beside it.
+    owner = locks.claim_folder(tmp)
     renderer = None
     try:
-        owner = locks.claim_folder(tmp)
+        tmp.mkdir()
         work = tmp / MESH_SCRATCH
         work.mkdir()
         objects = [prepare_object(obj, work) for obj in spec.objects]
@@ -422,12 +426,12 @@ def generate_dataset(out, spec: DatasetSpec, overwrite: bool = False, progress=N
             write_models(tmp, objects)  # models and marker last: a partial folder never looks complete
         shutil.rmtree(work)
         write_yaml(tmp / INFO_FILE, spec.describe())
-        owner.unlink()
         publish(tmp, out, overwrite)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     finally:
+        owner.unlink(missing_ok=True)
         if renderer is not None:
             renderer.close()
     return out

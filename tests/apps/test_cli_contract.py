@@ -20,7 +20,7 @@ import time
 import pytest
 
 from tests._linemod_fixture import make_linemod
-from tests._processes import dead_pid
+from tests._processes import dead_pid, owned_lock
 
 PROJECT_ROOT = pathlib.Path(__file__).resolve().parents[2]
 CAMERA = "572.4114,573.57043,325.2611,242.04899"
@@ -146,7 +146,7 @@ def test_benchmark_lists_its_benchmarks(env):
 def test_synthetic_writer_interrupted_leaves_nothing_and_clears_a_dead_writers_folder(tmp_path, env):
     dead = tmp_path / "ds.tmp-dead"
     (dead / "data").mkdir(parents=True)
-    (dead / ".owner").write_text(json.dumps({"pid": dead_pid(), "host": socket.gethostname()}))
+    owned_lock(tmp_path / ".ds.tmp-dead.owner", dead_pid())  # the record beside the folder, as a writer leaves it
     command = [sys.executable, "-m", "generators.synthetic", "--out", str(tmp_path / "ds"), "--num-images", "500",
                "--objects", "duck", "--width", "160", "--height", "120", "--quiet"]
     process = subprocess.Popen(command, cwd=PROJECT_ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,

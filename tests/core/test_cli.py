@@ -127,11 +127,17 @@ def test_folder_lock_refuses_a_live_owner_and_takes_over_a_dead_one(tmp_path):
         locks.FolderLock(tmp_path / "run").acquire()
 
 
-def test_only_dead_writers_folders_are_removed(tmp_path):
-    dead, alive, unowned = (tmp_path / f"ds.tmp-{name}" for name in ("dead", "alive", "unowned"))
+def test_only_dead_writers_folders_are_removed_and_their_records_with_them(tmp_path):
+    dead, alive, unowned, renamed = (tmp_path / f"ds.tmp-{name}" for name in ("dead", "alive", "unowned", "renamed"))
     for folder in (dead, alive, unowned):
         folder.mkdir()
-    (dead / locks.OWNER_FILE).write_text(json.dumps({"pid": _dead_pid(), "host": socket.gethostname()}))
-    locks.claim_folder(alive)
-    assert locks.remove_dead_writers(sorted(tmp_path.glob("ds.tmp-*"))) == [dead]
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds.tmp-alive", "ds.tmp-unowned"]
+    dead_record = {"pid": _dead_pid(), "host": socket.gethostname()}
+    locks.owner_file(dead).write_text(json.dumps(dead_record))
+    # A writer killed after renaming its folder, before removing its record: only the record is left.
+    locks.owner_file(renamed).write_text(json.dumps(dead_record))
+    assert locks.claim_folder(alive) == tmp_path / ".ds.tmp-alive.owner"
+    (tmp_path / "other.tmp-x").mkdir()
+    locks.owner_file(tmp_path / "other.tmp-x").write_text(json.dumps(dead_record))  # another prefix: not ours
+    assert locks.remove_dead_writers(tmp_path, "ds.tmp-") == [dead]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        ".ds.tmp-alive.owner", ".other.tmp-x.owner", "ds.tmp-alive", "ds.tmp-unowned", "other.tmp-x"]

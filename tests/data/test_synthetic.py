@@ -361,6 +361,31 @@ def test_killed_run_never_looks_complete(tmp_path):
     assert list(scratch.iterdir()) == []
 
 
+def test_the_writers_record_spans_the_folders_life_and_a_dead_writers_record_is_removed(tmp_path, monkeypatch):
+    import json
+    import socket
+
+    from epose.core import locks
+    from tests._processes import dead_pid
+
+    seen = []
+    render = scene.render_linemod_image
+
+    def watching(*args, **kwargs):
+        (record,) = tmp_path.glob(".ds.tmp-*.owner")
+        seen.append((json.loads(record.read_text())["pid"], (tmp_path / record.name[1:-len(".owner")]).is_dir()))
+        return render(*args, **kwargs)
+
+    monkeypatch.setattr(scene, "render_linemod_image", watching)
+    # What a writer killed just after renaming its folder leaves: its record, naming a dead process.
+    gone = {"pid": dead_pid(), "host": socket.gethostname()}
+    (tmp_path / ".ds.tmp-gone.owner").write_text(json.dumps(gone))
+    synthetic.generate_dataset(tmp_path / "ds", small_spec(num_images=1, objects=synthetic.select_objects(["duck"])))
+    assert seen == [(os.getpid(), True)]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]
+    assert not list((tmp_path / "ds").rglob("*" + locks.OWNER_FILE))
+
+
 def test_refuses_to_overwrite_unless_asked(tmp_path, capsys):
     args = ["--out", str(tmp_path / "ds"), "--num-images", "1", "--objects", "9", "--width", "160", "--height", "120",
             "--quiet"]
