@@ -192,6 +192,21 @@ def test_train_refuses_a_folder_in_use_and_names_its_process(data, tmp_path, env
         holder.wait()
 
 
+def test_train_skips_and_counts_an_image_damaged_after_the_build_and_finishes_its_epoch(data, tmp_path, env):
+    damaged = tmp_path / "damaged"
+    shutil.copytree(data, damaged)
+    # Found readable when the generator is built, damaged before the first batch is read (as a
+    # file cut off on a network disk would be): the images are read only when a batch is made.
+    image = damaged / "data" / "01" / "rgb" / "0000.png"
+    image.write_bytes(image.read_bytes()[:64])
+    done = run(env, "train.py", *EAGER, "--snapshot-path", tmp_path / "runs", "--batch-size", "1", "--steps", "3",
+               "--epochs", "1", "linemod", damaged, "--object-id", "1")
+    assert done.returncode == 0 and "Traceback" not in done.stderr, done.stdout[-2000:] + done.stderr[-3000:]
+    assert "skipped image 0" in done.stderr and str(image) in done.stderr, done.stderr[-3000:]
+    history = (tmp_path / "runs" / "object_1" / "history.csv").read_text().splitlines()
+    assert len(history) == 2 and history[1].startswith("0,"), history
+
+
 def test_train_and_export_refuse_outputs_they_cannot_write_before_any_work(data, tmp_path, env):
     a_file = tmp_path / "a_file"
     a_file.write_text("keep")
