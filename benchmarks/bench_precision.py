@@ -153,6 +153,7 @@ def run(argv=None) -> dict:
     from epose.apps.export_openvino import check_precision
     from epose.apps.runs import model_config, resolve_weights
     from epose.apps.runtime import ExportedModel
+    from epose.core.cli import check_output_file
     from eval.evaluate import evaluate
     from generators import registry
 
@@ -163,6 +164,8 @@ def run(argv=None) -> dict:
         evaluate_cli.build_parser().print_help()
         raise SystemExit(0)
     args, rest = parser.parse_known_args(argv)
+    # Checked first: the exports and evaluations take minutes, and a bad path found at the end would lose them.
+    check_output_file(args.json, "--json", "precision.json")
     precisions = [p for p in args.precisions.split(",") if p]
     if sorted(set(precisions) - set(PRECISIONS)) or "f32" not in precisions:
         parser.error(f"--precisions must hold f32 (the reference) and only {PRECISIONS}, got {args.precisions!r}")

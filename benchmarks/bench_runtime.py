@@ -268,6 +268,10 @@ def main(argv=None):
     parser.add_argument("--json", default="runtime.json", help="results file (default runtime.json)")
     args = parser.parse_args(argv)
     from benchmarks.timing import format_row
+    from epose.core.cli import check_output_file
+
+    # Checked first: the timings take minutes, and a path found bad at the end would lose them.
+    check_output_file(args.json, "--json", "runtime.json")
 
     runtimes = tuple(r for r in args.runtimes.split(",") if r)
     unknown = sorted(set(runtimes) - set(RUNTIMES))

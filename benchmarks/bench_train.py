@@ -135,6 +135,11 @@ def main(argv=None):
     parser.add_argument("--data", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     precisions = [p for p in args.precisions.split(",") if p]
+    if args.json and not args.worker:
+        from epose.core.cli import check_output_file
+
+        # Checked first: the workers take minutes, and a bad path found at the end would lose their figures.
+        check_output_file(args.json, "--json", "train.json")
     unknown = sorted(set(precisions) - set(PRECISIONS))
     if unknown or not precisions:
         parser.error(f"--precisions: unknown {unknown}; choose from {list(PRECISIONS)}")
