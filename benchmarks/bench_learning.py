@@ -38,6 +38,7 @@ import keras
 from epose.apps.training import train
 from epose.apps.training.recipe import recipe_flags, warmup_steps
 from epose.apps.training.run import TRACE_FIRST_MIN_STEPS
+from epose.core.cli import check_output_file, check_output_folder
 from epose.core.files import write_atomically
 from eval.plots import plot_learning_curves
 
@@ -48,6 +49,9 @@ PROTOCOLS = {
 OBJECT = ("bunny", 6)
 # The memorize variant's training images (the first of the base variant's) and its test split.
 MEMORIZE_IMAGES = 16
+# The clean scene: the bunny alone (no distractors, so no occluders) and never cut by the image border;
+# the backgrounds, lights, shadows, blur and noise as in the base data.
+CLEAN_SCENE = dict(max_distractors=0, truncation_probability=0.0)
 # The swapped variant trains the bunny with this object's cube corners in the loss.
 PARTNER = ("duck", 9)
 # Occlusion objects without the symmetric ones of the built-in data: the lego brick (8) and
@@ -88,6 +92,9 @@ VARIANTS = {
     "no_symmetric": dict(flags=ONE_CLASS + ["--scale-activation", "linear"], paper=0.13, data="occlusion",
                          subcommand=["--object-ids", *ASYMMETRIC_OCCLUSION_IDS],
                          what="as scale_linear with the symmetric objects left out"),
+    # Is it the clutter? The base recipe on a scene without distractors, occluders or truncation.
+    "clean": dict(flags=RECIPE + ["--loss-points", "mesh"], paper=None, data="clean",
+                  what="the recipe on the bunny alone in each image: no distractors or occluders, never truncated"),
     # Can the network fit the rotation at all? 16 training images, no 6DoF augmentation, scored
     # on the same 16 images: a check of the pipeline, not a held-out figure.
     "memorize": dict(flags=RECIPE + ["--loss-points", "mesh", "--no-6dof-augmentation"], paper=None,
@@ -114,9 +121,11 @@ def dataset(out: pathlib.Path, protocol: dict, seed: int, kind: str = "linemod")
         spec = synthetic.DatasetSpec(scene="occlusion", num_images=protocol["occlusion_images"], seed=seed)
         path = out / "data" / f"occlusion_{protocol['occlusion_images']}_seed{seed}"
     else:
+        clean = kind == "clean"
+        params = synthetic.SceneParams(**CLEAN_SCENE) if clean else synthetic.SceneParams()
         spec = synthetic.DatasetSpec(scene="linemod", objects=synthetic.select_objects([OBJECT[0]]),
-                                     num_images=protocol["num_images"], seed=seed)
-        path = out / "data" / f"linemod_{OBJECT[0]}_{protocol['num_images']}_seed{seed}"
+                                     num_images=protocol["num_images"], seed=seed, params=params)
+        path = out / "data" / f"linemod_{OBJECT[0]}{'_clean' if clean else ''}_{protocol['num_images']}_seed{seed}"
     if synthetic.read_info(path) != spec.describe():
         synthetic.generate_dataset(path, spec, overwrite=path.exists())
     return path
@@ -320,6 +329,9 @@ def parse_args(argv=None):
         parser.error(f"--minutes must be > 0, got {args.minutes}")
     if args.steps is not None and args.steps < 1:
         parser.error(f"--steps must be >= 1, got {args.steps}")
+    # Checked first: a run takes half an hour, and a folder found bad after it would lose its figures.
+    check_output_folder(args.out, "--out")
+    check_output_file(os.path.join(args.out, "learning.json"), "--out", "learning.json")
     return args
 
 

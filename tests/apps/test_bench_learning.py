@@ -47,6 +47,33 @@ def test_options_default_to_the_base_variant_and_refuse_a_zero_budget(capsys):
     assert "--steps must be >= 1" in capsys.readouterr().err
 
 
+def test_an_output_that_cannot_be_written_is_refused_before_any_run(tmp_path):
+    from epose.core.cli import InputError
+
+    a_file = tmp_path / "a_file"
+    a_file.write_text("keep")
+    with pytest.raises(InputError, match="--out .*a_file is a file"):
+        bench_learning.parse_args(["--out", str(a_file)])
+    (tmp_path / "out" / "learning.json").mkdir(parents=True)  # the results file taken by a folder
+    with pytest.raises(InputError, match="learning.json is a folder"):
+        bench_learning.parse_args(["--out", str(tmp_path / "out")])
+    assert a_file.read_text() == "keep"
+
+
+def test_the_clean_scene_renders_the_bunny_alone(tmp_path):
+    from generators import synthetic
+
+    path = bench_learning.dataset(tmp_path, dict(num_images=2), seed=0, kind="clean")
+    assert path.name == "linemod_bunny_clean_2_seed0"
+    params = synthetic.read_info(path)["params"]
+    assert params["max_distractors"] == 0 and params["truncation_probability"] == 0.0
+    # The other settings are the base scene's, so that the clutter is the one difference.
+    base = synthetic.SceneParams()
+    assert {key: value for key, value in params.items() if key not in bench_learning.CLEAN_SCENE} == {
+        key: list(value) if isinstance(value, tuple) else value
+        for key, value in vars(base).items() if key not in bench_learning.CLEAN_SCENE}
+
+
 def test_each_variant_is_a_train_py_command_on_its_dataset():
     from epose.apps.training import cli
 
