@@ -11,7 +11,8 @@
   it with a bf16 hint, which only CPUs reporting ``BF16`` in
   ``OPTIMIZATION_CAPABILITIES`` honour; ``int8`` is an IR quantized after
   training by NNCF on calibration inputs (``epose.apps.calibration``), its
-  remaining float layers run in f32.
+  remaining float layers (the camera and anchor arithmetic, ``FLOAT_LAYERS``,
+  and what the user names) run in f32.
 
 OpenVINO and NNCF are optional (the ``openvino`` extra) and imported in the
 functions that need them.
@@ -33,6 +34,13 @@ INFERENCE_PRECISION = {"f32": "f32", "bf16": "bf16", "int8": "f32"}
 
 
 _GENERIC_NAME = re.compile(r"^(Group)?Convolution_\d+$")
+# Node-name patterns that int8 always leaves in float: the layers that compute with the camera
+# input (fx, fy, cx, cy, the depth norm, the image scale) and the box arithmetic. Elementwise
+# operations that int8 does not make faster, and whose ranges (products up to about 1e5 in the
+# translation) leave 8-bit steps of hundreds of millimetres. The anchor offsets of the
+# translation ("translation_regression", within +-320 px) stay quantized: left in float with a
+# static batch, OpenVINO's CPU plugin broadcasts their sum to (B, A, A) and the model does not compile.
+FLOAT_LAYERS = (r".*/translation/.*", r".*/boxes/.*")
 
 
 def openvino_module():
@@ -156,31 +164,41 @@ def _base_name(port):
 def quantize(model, batches, ignored_patterns=()):
     """The ov.Model quantized to int8 by NNCF's post-training quantization.
 
+    The layers of ``FLOAT_LAYERS`` always stay in float; NNCF's bias correction
+    is off, since its fast form leaves a graph with layers in float that OpenVINO
+    cannot compile.
+
     Args:
         model: ov.Model with inputs ``image``, ``camera``.
         batches: list of (image (B, S, S, 3), camera (B, 6)) float32 calibration inputs,
             preprocessed as inference does (``epose.apps.calibration``).
-        ignored_patterns: regular expressions of OpenVINO node names left in float
+        ignored_patterns: regular expressions of further OpenVINO node names left in float
             (e.g. a pose head's layers, when int8 costs them accuracy).
+    Raises:
+        InputError: the quantized model does not compile (names in ``ignored_patterns``
+            that cut through a part OpenVINO rewrites).
     """
     if not batches:
         raise ValueError("int8 quantization needs at least one calibration image.")
     try:
         import nncf  # optional: the ``openvino`` extra
+        from nncf.quantization.advanced_parameters import AdvancedQuantizationParameters
     except ImportError as error:
         raise ValueError("--precision int8 needs NNCF: pip install -e .[openvino]") from error
     dataset = nncf.Dataset(batches, lambda batch: {"image": batch[0], "camera": batch[1]})
-    ignored = nncf.IgnoredScope(patterns=list(ignored_patterns), validate=False) if ignored_patterns else None
-    quantized = nncf.quantize(model, dataset, subset_size=len(batches), ignored_scope=ignored)
-    if ignored_patterns:
-        # Nodes left in float can cut through the shapes NNCF rewrites (the detection filter's broadcasts
-        # after the translation head): found here, not when the export is loaded for inference.
-        try:
-            compile_model(quantized, "int8")
-        except RuntimeError as error:
-            detail = " ".join(line.strip() for line in str(error).splitlines() if line.strip())[:300]
-            raise InputError(
-                f"--int8-ignore {' '.join(ignored_patterns)}: the int8 model with these nodes left in float does "
-                f"not compile in OpenVINO ({detail}); name only a head's own layers, e.g. '.*translation_net/.*'"
-            ) from error
+    patterns = list(FLOAT_LAYERS) + list(ignored_patterns)
+    quantized = nncf.quantize(model, dataset, subset_size=len(batches),
+                              ignored_scope=nncf.IgnoredScope(patterns=patterns, validate=False),
+                              advanced_parameters=AdvancedQuantizationParameters(disable_bias_correction=True))
+    # Nodes left in float can cut through the shapes NNCF rewrites (the detection filter's broadcasts
+    # after the translation head): found here, not when the export is loaded for inference.
+    try:
+        compile_model(quantized, "int8")
+    except RuntimeError as error:
+        detail = " ".join(line.strip() for line in str(error).splitlines() if line.strip())[:300]
+        given = f"--int8-ignore {' '.join(ignored_patterns)}: " if ignored_patterns else ""
+        raise InputError(
+            f"{given}the int8 model with these nodes left in float does not compile in OpenVINO ({detail}); "
+            "name only a head's own layers, e.g. '.*translation_net/.*'"
+        ) from error
     return quantized

@@ -62,6 +62,31 @@ def test_bf16_needs_the_cpu_capability():
     assert export_openvino.compile_config("int8")["INFERENCE_PRECISION_HINT"] == "f32"
 
 
+def test_int8_leaves_the_camera_arithmetic_in_float_and_names_patterns_that_do_not_compile(monkeypatch):
+    nncf = pytest.importorskip("nncf")
+    from epose.core.cli import InputError
+
+    scopes = []
+
+    def quantize(model, dataset, subset_size, ignored_scope, advanced_parameters):
+        scopes.append((ignored_scope.patterns, advanced_parameters.disable_bias_correction))
+        return model
+
+    def not_compiling(model, precision):
+        raise RuntimeError("Check 'in_out_elements_equal' failed\nwhile validating Reshape")
+
+    monkeypatch.setattr(nncf, "quantize", quantize)
+    monkeypatch.setattr(export_openvino, "compile_model", lambda model, precision: None)
+    batch = (np.zeros((1, 8, 8, 3), np.float32), np.ones((1, 6), np.float32))
+    assert export_openvino.quantize("model", [batch]) == "model"
+    assert scopes[-1] == (list(export_openvino.FLOAT_LAYERS), True)
+    monkeypatch.setattr(export_openvino, "compile_model", not_compiling)
+    with pytest.raises(InputError, match=r"--int8-ignore .\*head/.\*: the int8 model .* does not compile .*"
+                                         r"in_out_elements_equal' failed while validating Reshape"):
+        export_openvino.quantize("model", [batch], [".*head/.*"])
+    assert scopes[-1][0] == [*export_openvino.FLOAT_LAYERS, ".*head/.*"]
+
+
 def _cli(tmp_path, *flags):
     return export.main(["--weights", str(tmp_path / "w.h5"), "--phi", "0", "--num-classes", "1",
                         "--output", str(tmp_path / "m.xml"), *flags])
@@ -174,8 +199,15 @@ def test_int8_on_a_few_calibration_images(model, inputs, tmp_path):
                         "--batch-size", "2", "--output", str(path)]) == 0
     loaded = ExportedModel(path)
     assert loaded.precision == "int8"
-    types = {op.get_type_name() for op in ov.Core().read_model(path).get_ops()}
-    assert "FakeQuantize" in types
+    ir = ov.Core().read_model(path)
+    quantizers = [op for op in ir.get_ops() if op.get_type_name() == "FakeQuantize"]
+    assert quantizers
+    # The camera input and the arithmetic in pixels and millimetres stay in float: at 8 bits the
+    # camera's values (0.4 to 1000) and the translation's products would lose hundreds of mm.
+    fed = {(op.input(0).get_source_output().get_node().get_type_name(), target.get_node().get_friendly_name())
+           for op in quantizers for target in op.output(0).get_target_inputs()}
+    assert not [name for kind, name in fed if "/translation/" in name or "/boxes/" in name], fed
+    assert not [op for op in quantizers if op.input(0).get_source_output().get_node().get_friendly_name() == "camera"]
     outputs = loaded.predict(*inputs)
     reference = model.predict_detections(*inputs)
     assert {k: v.shape for k, v in outputs.items()} == {k: v.shape for k, v in reference.items()}
