@@ -11,7 +11,7 @@
   it with a bf16 hint, which only CPUs reporting ``BF16`` in
   ``OPTIMIZATION_CAPABILITIES`` honour; ``int8`` is an IR quantized after
   training by NNCF on calibration inputs (``epose.apps.calibration``), its
-  remaining float layers (the camera and anchor arithmetic, ``FLOAT_LAYERS``,
+  remaining float layers (the camera and box arithmetic, ``FLOAT_LAYERS``,
   and what the user names) run in f32.
 
 OpenVINO and NNCF are optional (the ``openvino`` extra) and imported in the
