@@ -82,6 +82,9 @@ VARIANTS = {
     "swapped": dict(flags=RECIPE + ["--loss-points", "cube", "--loss-model-from", str(PARTNER[1])], paper=0.83,
                     data="swapped", what=f"the bunny trained with the {PARTNER[0]}'s cube corners in the loss"),
     "scale": dict(flags=SCALE, paper=0.83, what="the recipe with ePose's scale subnet (learned size)"),
+    # The paper's fix of a collapsing size, on the bunny, where the linear output collapses too.
+    "scale_exp_offset_bunny": dict(flags=SCALE + ["--scale-activation", "exp_offset"], paper=None,
+                                   what="as scale with scale = exp(raw) + 0.2"),
     "scale_linear": dict(flags=ONE_CLASS + ["--scale-activation", "linear"], paper=0.06, data="occlusion",
                          what="Occlusion scene, one class, scale = raw output (ePose), symmetric objects in"),
     "scale_exp_offset": dict(flags=ONE_CLASS + ["--scale-activation", "exp_offset"], paper=None,
