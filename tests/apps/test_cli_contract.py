@@ -42,10 +42,10 @@ def env(tmp_path):
     return dict(os.environ, TF_CPP_MIN_LOG_LEVEL="3", EFFICIENTPOSE_DATA_DIR=str(tmp_path / "cache"))
 
 
-def run(env, *command, timeout=300):
-    """subprocess.run of ``python *command`` in the project root."""
+def run(env, *command, timeout=300, preexec_fn=None):
+    """subprocess.run of ``python *command`` in the project root (``preexec_fn`` as subprocess's)."""
     return subprocess.run([sys.executable, *map(str, command)], cwd=PROJECT_ROOT, env=env, capture_output=True,
-                          text=True, timeout=timeout)
+                          text=True, timeout=timeout, preexec_fn=preexec_fn)
 
 
 def bad(done, prog, *fragments, alone=True):

@@ -13,7 +13,7 @@ import sys
 import pytest
 
 from tests._processes import permissions_apply
-from tests.apps.test_cli_contract import CAMERA, EAGER, PROJECT_ROOT, bad, data  # noqa: F401 (a fixture)
+from tests.apps.test_cli_contract import CAMERA, EAGER, bad, data, env, run  # noqa: F401 (fixtures)
 
 
 @pytest.fixture
@@ -31,12 +31,6 @@ def locked(tmp_path):
         pytest.skip("file permissions cannot be made to hold for a child process here")
     yield folder
     folder.chmod(0o755)
-
-
-def _run(tmp_path, *command):
-    env = dict(os.environ, TF_CPP_MIN_LOG_LEVEL="3", EFFICIENTPOSE_DATA_DIR=str(tmp_path / "cache"))
-    return subprocess.run([sys.executable, *map(str, command)], cwd=PROJECT_ROOT, env=env, capture_output=True,
-                          text=True, timeout=300, preexec_fn=permissions_apply)
 
 
 # (name, command with {locked}, {data} and {weights} to fill in, the program in the message, the option).
@@ -65,19 +59,19 @@ CASES = [
 
 @pytest.mark.parametrize("command, prog, option", [case[1:] for case in CASES], ids=[case[0] for case in CASES])
 def test_an_output_in_a_folder_without_write_permission_is_refused_before_any_work(
-        data, locked, tmp_path, command, prog, option):
+        data, locked, env, tmp_path, command, prog, option):
     weights = tmp_path / "weights.h5"  # never read: the outputs are checked first
     filled = [part.format(locked=locked, data=data, weights=weights) for part in command]
     target = next(part for part in filled if part.startswith(str(locked)))
-    line = bad(_run(tmp_path, *filled), prog, f"{option} {target}", f"the folder {locked} cannot be written",
+    line = bad(run(env, *filled, preexec_fn=permissions_apply), prog, f"{option} {target}", f"the folder {locked} cannot be written",
                alone=False)
     assert "no permission" in line
     assert sorted(os.listdir(locked)) == ["report.json"]
 
 
-def test_a_read_only_report_is_refused_and_kept(data, locked, tmp_path):
+def test_a_read_only_report_is_refused_and_kept(data, locked, env, tmp_path):
     report = locked / "report.json"
-    done = _run(tmp_path, "evaluate.py", "--weights", tmp_path / "weights.h5", "linemod", data, "--object-id", "1",
-                "--report", report)
+    done = run(env, "evaluate.py", "--weights", tmp_path / "weights.h5", "linemod", data, "--object-id", "1",
+               "--report", report, preexec_fn=permissions_apply)
     bad(done, "evaluate.py", f"--report {report} cannot be written (no permission)", alone=False)
     assert report.read_text() == "{}"
