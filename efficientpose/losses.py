@@ -44,7 +44,7 @@ import numpy as np
 import tensorflow as tf
 
 from efficientpose.rotations import axis_angle_to_matrix, rotation_matrix
-from epose.core.config import ROTATION_PARAMETERS
+from epose.core.config import DEFAULT_LOSS_WEIGHTS, POSE_LOSSES, ROTATION_PARAMETERS
 from epose.core.outputs import (
     NUM_ROTATION_PARAMETERS,
     transformation_target_layout,
@@ -56,16 +56,11 @@ __all__ = ["DEFAULT_LOSS_WEIGHTS", "ORIGINAL_FOCAL_GAMMA", "FocalLoss", "SmoothL
            "add_distance", "add_s_distance", "axis_angle_to_matrix", "build_losses", "extent_log_error",
            "transform_points"]
 
-# Loss weights of the original training script, by output name.
-DEFAULT_LOSS_WEIGHTS = {"classification": 1.0, "regression": 1.0, "transformation": 0.02}
-
 # The original EfficientPose train.py calls its focal loss with gamma = 1.5
 # (keras-retinanet's default is 2.0, which FocalLoss uses by default).
 ORIGINAL_FOCAL_GAMMA = 1.5
 
 SYMMETRIC_LOSSES = ("add_s", "add_s_volume")
-# Forms of the pose term: the original's one point loss, or rotation and translation apart.
-POSE_LOSSES = ("joint", "disentangled")
 
 # Anchor states in the last column of every target.
 _IGNORE, _BACKGROUND, _POSITIVE = -1.0, 0.0, 1.0
@@ -302,6 +297,12 @@ class TransformationLoss(keras.losses.Loss):
             ``"add_s_volume"``.
         pose_loss: str. ``"joint"`` (the original's: one point loss of the
             whole pose) or ``"disentangled"`` (see above).
+        rotation_weight: float > 0. Factor of the point term (rotation and
+            scale) of the disentangled form against its translation term; 1
+            weighs a mm of either alike. The joint form has one term, so it
+            takes only 1. From random weights the translation term dominates
+            the gradient on the layers the heads share (``python benchmark.py
+            gradients`` measures each term's).
 
     Call:
         y_true: (B, A, T + 3), T = ``transformation_width(scale_subnet)``: rotation
@@ -322,6 +323,7 @@ class TransformationLoss(keras.losses.Loss):
         symmetric_loss="add_s",
         volume_weight=1.0,
         pose_loss="joint",
+        rotation_weight=1.0,
         name="transformation_loss",
         **kwargs,
     ):
@@ -350,6 +352,15 @@ class TransformationLoss(keras.losses.Loss):
             raise ValueError(f"volume_weight ({volume_weight}) must be >= 0.")
         if pose_loss not in POSE_LOSSES:
             raise ValueError(f"pose_loss ({pose_loss!r}) must be one of {POSE_LOSSES}.")
+        rotation_weight = float(rotation_weight)
+        if not (np.isfinite(rotation_weight) and rotation_weight > 0.0):
+            raise ValueError(f"rotation_weight ({rotation_weight}) must be a finite number > 0.")
+        if rotation_weight != 1.0 and pose_loss != "disentangled":
+            raise ValueError(
+                f"rotation_weight ({rotation_weight}) weighs the rotation term against the translation term of "
+                f"pose_loss='disentangled'; pose_loss={pose_loss!r} has one term, so give rotation_weight=1.0 "
+                "or pose_loss='disentangled'.")
+        self.rotation_weight = rotation_weight
         self.pose_loss = pose_loss
         self.model_points = points
         self.num_rotation_parameters = int(num_rotation_parameters)
@@ -402,6 +413,7 @@ class TransformationLoss(keras.losses.Loss):
         sym_pred = tf.boolean_mask(points_pred, is_symmetric)
         sym_true = tf.boolean_mask(points_true, is_symmetric)
         total += tf.reduce_sum(add_s_distance(sym_pred, sym_true))
+        total *= self.rotation_weight
         if disentangled:
             total += tf.reduce_sum(_safe_sqrt(tf.reduce_sum(tf.square(p["translation"] - t["translation"]), axis=-1)))
 
@@ -425,13 +437,14 @@ class TransformationLoss(keras.losses.Loss):
             symmetric_loss=self.symmetric_loss,
             volume_weight=self.volume_weight,
             pose_loss=self.pose_loss,
+            rotation_weight=self.rotation_weight,
         )
         return config
 
 
 def build_losses(model_points, scale_subnet=False, symmetric_loss="add_s", volume_weight=1.0,
                  focal_gamma=ORIGINAL_FOCAL_GAMMA, num_rotation_parameters=NUM_ROTATION_PARAMETERS,
-                 pose_loss="joint"):
+                 pose_loss="joint", rotation_weight=1.0):
     """The ``loss`` dict for ``model.compile``, keyed by output name.
 
     Args:
@@ -444,6 +457,7 @@ def build_losses(model_points, scale_subnet=False, symmetric_loss="add_s", volum
         num_rotation_parameters: int. The model's rotation form, 3 or 6.
         pose_loss: str. ``"joint"`` (the original's) or ``"disentangled"``
             (``TransformationLoss``).
+        rotation_weight: float > 0. The disentangled form's rotation-term factor.
 
     Returns:
         dict: ``{"classification": FocalLoss, "regression": SmoothL1Loss,
@@ -460,5 +474,6 @@ def build_losses(model_points, scale_subnet=False, symmetric_loss="add_s", volum
             symmetric_loss=symmetric_loss,
             volume_weight=volume_weight,
             pose_loss=pose_loss,
+            rotation_weight=rotation_weight,
         ),
     }

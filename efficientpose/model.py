@@ -29,7 +29,7 @@ from efficientpose.layers import (
 )
 from efficientpose.losses import DEFAULT_LOSS_WEIGHTS, ORIGINAL_FOCAL_GAMMA, build_losses
 from epose.core.anchors import DEFAULT_ANCHOR_PARAMETERS, num_anchors_for_size
-from epose.core.config import ModelConfig
+from epose.core.config import ORIGINAL_LEARNING_RATE, ModelConfig
 from epose.core.outputs import (
     INFERENCE_SCORE_THRESHOLD,
     MAX_DETECTIONS,
@@ -38,9 +38,8 @@ from epose.core.outputs import (
     prediction_outputs,
 )
 
-# The optimizer of the original training script: Adam, learning rate 1e-4,
-# gradients clipped to a global norm of 0.001.
-ORIGINAL_LEARNING_RATE = 1e-4
+# The optimizer of the original training script: Adam, learning rate
+# ORIGINAL_LEARNING_RATE (1e-4), each variable's gradient clipped to a norm of 0.001.
 ORIGINAL_CLIPNORM = 0.001
 
 # Everything after the heads runs in float32, so that under a mixed-precision
@@ -248,7 +247,7 @@ class EfficientPoseModel(keras.Model):
 
     # === Training ===
     def compile(self, optimizer=None, loss=None, loss_weights=None, *, model_points=None, symmetric_loss="add_s",
-                volume_weight=1.0, pose_loss="joint", **kwargs):
+                volume_weight=1.0, pose_loss="joint", rotation_weight=1.0, **kwargs):
         """keras.Model.compile with the original's training defaults.
 
         Args:
@@ -266,6 +265,8 @@ class EfficientPoseModel(keras.Model):
             volume_weight: float >= 0. Extent-term weight of ``"add_s_volume"``.
             pose_loss: ``"joint"`` (the original's) or ``"disentangled"``
                 (``efficientpose.losses.TransformationLoss``), with ``loss=None``.
+            rotation_weight: float > 0. Factor of the disentangled loss's
+                rotation term against its translation term, with ``loss=None``.
             **kwargs: further ``keras.Model.compile`` arguments (``metrics``,
                 ``run_eagerly``, ``jit_compile``, ...).
         """
@@ -278,7 +279,8 @@ class EfficientPoseModel(keras.Model):
             loss = build_losses(model_points, scale_subnet=self._model_config.scale_subnet,
                                 num_rotation_parameters=self._model_config.num_rotation_parameters,
                                 symmetric_loss=symmetric_loss, volume_weight=volume_weight,
-                                focal_gamma=ORIGINAL_FOCAL_GAMMA, pose_loss=pose_loss)
+                                focal_gamma=ORIGINAL_FOCAL_GAMMA, pose_loss=pose_loss,
+                                rotation_weight=rotation_weight)
         elif model_points is not None:
             raise ValueError("compile() got both loss= and model_points=; model_points= only builds the default "
                              "losses, so pass one of them.")

@@ -333,7 +333,7 @@ def parse_args(argv):
                         help="models_info.yml or JSON {class: {min_x.., size_x..} | [sx, sy, sz]} (mm) to draw "
                              "(default: the cubes of the run or export)")
     parser.add_argument("--object-ids", default=None, help="comma-separated models_info.yml id of each class")
-    parser.add_argument("--cube-size", type=float, default=DEFAULT_CUBE_SIZE_MM,
+    parser.add_argument("--cube-size", type=cli.positive_float, default=DEFAULT_CUBE_SIZE_MM,
                         help="side (mm) of the cube drawn for classes without one (in --cubes or the run)")
     parser.add_argument("--output", required=True, help="folder for the drawn images and predictions.json")
     parser.add_argument("--bop-csv", default=None,

@@ -99,7 +99,8 @@ def _export_predictor(args):
 def load_predictor(args):
     """A Predictor for ``--weights``: an export through ExportedModel, else the Keras model."""
     if not pathlib.Path(args.weights).exists():
-        raise BadInput(f"Weights {args.weights!r} do not exist.")
+        raise BadInput(f"Weights {args.weights!r} do not exist; give an .h5 weights file, a train.py run folder "
+                       "or an export (ONNX, TFLite, SavedModel, OpenVINO).")
     if is_export(args.weights):
         return _export_predictor(args)
     model, weights, extra = load_keras(args)

@@ -24,6 +24,8 @@ RUN_VERSION = 1
 CONFIG_FILE = "config.json"
 CHECKPOINT_DIR = "checkpoints"
 STATE_FILE = "state.json"
+# Losses and metrics of every finished epoch, one row each.
+HISTORY_FILE = "history.csv"
 # Weights looked for in a folder without a run config, in this order (newest file of the first match).
 WEIGHTS_PATTERNS = ("*best*.h5", "*best*.keras", "*.weights.h5", "*.h5", "*.keras")
 
@@ -147,7 +149,7 @@ def resolve_weights(weights):
     """
     path = pathlib.Path(weights)
     if not path.exists():
-        raise BadInput(f"Weights {str(path)!r} do not exist.")
+        raise BadInput(f"Weights {str(path)!r} do not exist; give an .h5 weights file or a train.py run folder.")
     config = _run_config_of(path if path.is_dir() else path.parent)
     if not path.is_dir():
         return path, config

@@ -42,6 +42,22 @@ SCALE_ACTIVATIONS = ("linear", "exp_offset")
 # Rotation head widths by form name: the original's axis-angle / pi, the continuous 6D form.
 ROTATION_PARAMETERS = {"axis_angle": 3, "6d": 6}
 
+# The original's training defaults. They live here, free of TensorFlow, so that a
+# command line is checked (and refused) before TensorFlow is imported.
+# Loss weights of the original training script, by output name.
+DEFAULT_LOSS_WEIGHTS = {"classification": 1.0, "regression": 1.0, "transformation": 0.02}
+# Forms of the pose term: the original's one point loss, or rotation and translation apart.
+POSE_LOSSES = ("joint", "disentangled")
+# Adam's learning rate of the original training script.
+ORIGINAL_LEARNING_RATE = 1e-4
+# ImageNet EfficientNet weights of the original (qubvel/efficientnet, autoaugment, no top), by phi.
+IMAGENET_URL = "https://github.com/Callidior/keras-applications/releases/download/efficientnet/"
+IMAGENET_NOTOP_SHA256 = {
+    0: "c1421ad80a9fc67c2cc4000f666aa50789ce39eedb4e06d531b0c593890ccff3",
+    1: "75de265d03ac52fa74f2f510455ba64f9c7c5fd96dc923cd4bfefa3d680c4b68",
+    2: "433b60584fafba1ea3de07443b74cfd32ce004a012020b07ef69e22ba8669333",
+}
+
 
 @dataclasses.dataclass(frozen=True)
 class ModelConfig:

@@ -222,6 +222,10 @@ def test_parse_args_fills_the_dataset_defaults_and_checks_them(dataset, tmp_path
     assert "kitti has no meshes: use --loss-points cube" in _bad(
         ["--loss-points", "mesh", "kitti", str(tmp_path)], capsys)
     assert "--one-class applies to occlusion, not to linemod" in _bad(["--one-class", "linemod", dataset], capsys)
+    assert "--pose-loss joint has one term: add --pose-loss disentangled" in _bad(
+        ["--rotation-weight", "10", "linemod", dataset], capsys)
+    args = training.parse_args(["--pose-loss", "disentangled", "--rotation-weight", "10", "linemod", dataset])
+    assert args.rotation_weight == 10.0
     assert "drop the 'linemod ...' arguments" in _bad(["--resume", str(tmp_path), "linemod", dataset], capsys)
 
 

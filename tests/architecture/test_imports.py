@@ -25,7 +25,9 @@ BELOW_APPLICATIONS = ("epose/core", "efficientpose", "generators", "eval")
 TENSORFLOW_FREE = ("generators.linemod", "generators.occlusion", "generators.kitti", "generators.nuscenes",
                    "generators.bop", "generators.registry", "eval.metrics", "eval.matching", "eval.aggregate",
                    "eval.kitti", "eval.nuscenes_submission", "eval.bop_results",
-                   "epose.core.geometry", "epose.core.drawing")
+                   "epose.core.geometry", "epose.core.drawing",
+                   # train.py checks its command line before it imports TensorFlow.
+                   "epose.apps.training.cli", "epose.apps.training.resume", "epose.apps.training.entry")
 
 
 @pytest.fixture(scope="module")

@@ -66,7 +66,7 @@ def smooth_l1_numpy(y_true, y_pred, sigma):
 
 
 def transformation_numpy(y_true, y_pred, points, scale_subnet, symmetric_loss="add_s", volume_weight=1.0,
-                         pose_loss="joint"):
+                         pose_loss="joint", rotation_weight=1.0):
     w = 9 if scale_subnet else 6
     values = []
     for b, a in zip(*np.nonzero(y_true[..., -1] == 1)):
@@ -79,12 +79,12 @@ def transformation_numpy(y_true, y_pred, points, scale_subnet, symmetric_loss="a
         pred = Rotation.from_rotvec(p[:3] * np.pi).apply(prior * s_pred) + t_used
         if t[w] == 1:
             dist = np.linalg.norm(target[:, None, :] - pred[None, :, :], axis=-1)
-            value = dist.min(axis=1).mean()
+            value = rotation_weight * dist.min(axis=1).mean()
             if symmetric_loss == "add_s_volume":
                 radius = np.linalg.norm(prior * s_true, axis=-1).mean()
                 value += volume_weight * radius * np.abs(np.log(s_pred / s_true)).mean()
         else:
-            value = np.linalg.norm(target - pred, axis=-1).mean()
+            value = rotation_weight * np.linalg.norm(target - pred, axis=-1).mean()
         if pose_loss == "disentangled":
             value += np.linalg.norm(p[w - 3 : w] - t[w - 3 : w])
         values.append(value)
@@ -218,6 +218,33 @@ def test_disentangled_pose_loss_matches_numpy_and_is_zero_at_the_true_pose(scale
     np.testing.assert_allclose(float(restored(y_true, y_pred)), expected, rtol=1e-4)
     with pytest.raises(ValueError, match="pose_loss"):
         TransformationLoss(points, pose_loss="split")
+
+
+@pytest.mark.parametrize("scale_subnet, symmetric_loss", [(False, "add_s"), (True, "add_s_volume")])
+def test_the_rotation_weight_scales_the_rotation_term_alone(scale_subnet, symmetric_loss):
+    points, y_true, y_pred = transformation_inputs(np.random.default_rng(15), scale_subnet)
+    width = 9 if scale_subnet else 6
+    loss = TransformationLoss(points, scale_subnet=scale_subnet, symmetric_loss=symmetric_loss,
+                              pose_loss="disentangled", rotation_weight=4.0)
+    expected = transformation_numpy(y_true, y_pred, points, scale_subnet, symmetric_loss, pose_loss="disentangled",
+                                    rotation_weight=4.0)
+    np.testing.assert_allclose(float(loss(y_true, y_pred)), expected, rtol=1e-4)
+    plain = TransformationLoss(points, scale_subnet=scale_subnet, symmetric_loss=symmetric_loss,
+                               pose_loss="disentangled")
+    # The translation (and the scale, whose extent term the weight leaves alone) right: only the
+    # rotation's point term is left, four times the unweighted one.
+    rotation_only = y_pred.copy()
+    rotation_only[..., 3:width] = y_true[..., 3:width]
+    np.testing.assert_allclose(float(loss(y_true, rotation_only)), 4.0 * float(plain(y_true, rotation_only)),
+                               rtol=1e-5)
+    # The rotation (and scale) right: only the translation term is left, which the weight does not touch.
+    translation_only = y_true[..., :width].copy()
+    translation_only[..., width - 3:width] = y_pred[..., width - 3:width]
+    np.testing.assert_allclose(float(loss(y_true, translation_only)), float(plain(y_true, translation_only)),
+                               rtol=1e-5)
+    restored = TransformationLoss.from_config(json.loads(json.dumps(loss.get_config())))
+    assert restored.rotation_weight == 4.0
+    np.testing.assert_allclose(float(restored(y_true, y_pred)), expected, rtol=1e-4)
 
 
 def test_far_translation_starves_the_joint_rotation_gradient_but_not_the_disentangled_one():
@@ -475,6 +502,10 @@ def test_bad_arguments_raise_with_the_value():
         TransformationLoss(points, scale_subnet=True, symmetric_loss="add_s_volume", volume_weight=-1)
     with pytest.raises(ValueError, match="NaN"):
         TransformationLoss(np.full((1, 8, 3), np.nan))
+    with pytest.raises(ValueError, match="rotation_weight \\(2.0\\).*pose_loss='joint' has one term"):
+        TransformationLoss(points, rotation_weight=2.0)
+    with pytest.raises(ValueError, match="rotation_weight \\(0.0\\) must be a finite number > 0"):
+        TransformationLoss(points, pose_loss="disentangled", rotation_weight=0.0)
     with pytest.raises(ValueError, match="alpha \\(1.5\\)"):
         FocalLoss(alpha=1.5)
     with pytest.raises(ValueError, match="sigma \\(0"):

@@ -35,12 +35,11 @@ import numpy as np
 import tensorflow as tf
 
 from efficientpose.weights import save_weights
-from epose.apps.runs import CHECKPOINT_DIR, CONFIG_FILE, STATE_FILE, read_state
+from epose.apps.runs import CHECKPOINT_DIR, CONFIG_FILE, HISTORY_FILE, STATE_FILE, read_state
 from epose.core.files import write_atomically
 from eval.callback import EvaluateCallback
 from generators.registry import dataset_entry
 
-HISTORY_FILE = "history.csv"
 # Forward passes and momentum of the BatchNorm recalibration before each
 # evaluation (0.8 ** 20: the statistics before it weigh about 1 %).
 RECALIBRATION_BATCHES = 20

@@ -13,21 +13,17 @@ dataset subcommand (``epose.core.cli.share_options``).
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import sys
 import time
 
-from efficientpose.losses import DEFAULT_LOSS_WEIGHTS, POSE_LOSSES
-from efficientpose.model import ORIGINAL_LEARNING_RATE
 from epose.apps.runs import BadInput, check_weights_file
-from epose.apps.training.distribute import MIXED_PRECISION_CHOICES, STRATEGIES, explicit_mixed_precision
-from epose.apps.training.network import IMAGENET_NOTOP_SHA256
 from epose.apps.training.recipe import apply_recipe, given_options
 from epose.apps.training.resume import resumed_arguments
-from epose.core.cli import InputError, check_output_folder, positive_int, reading, share_options
+from epose.core.cli import InputError, check_output_folder, positive_float, positive_int, reading, share_options
 from epose.core.cli import parse_args as parse_shared_options
-from epose.core.config import ROTATION_PARAMETERS
+from epose.core.config import (DEFAULT_LOSS_WEIGHTS, IMAGENET_NOTOP_SHA256, ORIGINAL_LEARNING_RATE, POSE_LOSSES,
+                               ROTATION_PARAMETERS)
 from epose.core.outputs import INFERENCE_SCORE_THRESHOLD
 from generators.registry import (DATASET_USAGE, DATASETS, DatasetError, add_dataset_subcommands, check_dataset_path,
                                  dataset_entry)
@@ -37,6 +33,27 @@ ORIGINAL_TRANSFORMATION_WEIGHT = DEFAULT_LOSS_WEIGHTS["transformation"]
 ORIGINAL_STEPS = 179 * 10  # ten passes over Linemod's ~179 training images per epoch
 ORIGINAL_EPOCHS = 500
 LR_SCHEDULES = ("plateau", "cosine")
+# tf.distribute strategies of --strategy (epose.apps.training.distribute builds them).
+STRATEGIES = ("none", "mirrored", "multi_worker")
+# ``--mixed-precision`` values and the Keras dtype policy each one sets.
+PRECISION_POLICIES = {"bf16": "mixed_bfloat16", "fp16": "mixed_float16"}
+MIXED_PRECISION_CHOICES = ("auto", *PRECISION_POLICIES)
+
+
+def explicit_mixed_precision(argv):
+    """``argv`` (list of str) with a bare ``--mixed-precision`` written ``--mixed-precision=auto``.
+
+    The flag takes an optional value; argparse would otherwise take the
+    dataset subcommand that follows a bare flag (``--mixed-precision linemod
+    PATH``) for its value. A flag followed by anything else (``--mixed-precision
+    bf61``) keeps that as its value, so that argparse names the flag in its error.
+    """
+    def bare(k):
+        follower = argv[k + 1] if k + 1 < len(argv) else None
+        return follower is None or follower.startswith("-") or follower in DATASETS
+
+    return ["--mixed-precision=auto" if item == "--mixed-precision" and bare(k) else item
+            for k, item in enumerate(argv)]
 
 
 # === Value types ===
@@ -49,16 +66,6 @@ def _image_size(text):
         raise argparse.ArgumentTypeError(f"expected a multiple of 128 (e.g. 256, 512), got {text!r}") from None
     if value < 128 or value % 128:
         raise argparse.ArgumentTypeError(f"expected a positive multiple of 128 (e.g. 256, 512), got {value}")
-    return value
-
-
-def _positive_float(text):
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
-    if not value > 0 or not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {value}")
     return value
 
 
@@ -79,7 +86,7 @@ def _original_options(parser):
     parser.add_argument("--freeze-backbone", action="store_true", help="do not train the backbone layers")
     parser.add_argument("--no-freeze-bn", action="store_true", help="train the BatchNormalization layers")
     parser.add_argument("--batch-size", type=positive_int, default=1, help="images per batch (default 1)")
-    parser.add_argument("--lr", type=_positive_float, default=ORIGINAL_LEARNING_RATE,
+    parser.add_argument("--lr", type=positive_float, default=ORIGINAL_LEARNING_RATE,
                         help=f"Adam learning rate (default {ORIGINAL_LEARNING_RATE:g})")
     parser.add_argument("--no-color-augmentation", action="store_true", help="no colour augmentation")
     parser.add_argument("--no-6dof-augmentation", action="store_true", help="no 6DoF augmentation")
@@ -135,6 +142,9 @@ def _epose_options(parser):
     parser.add_argument("--pose-loss", choices=POSE_LOSSES, default="joint",
                         help="joint: the original's one point loss of the pose; disentangled: the rotation's "
                              "point loss at the true translation plus the translation's own error")
+    parser.add_argument("--rotation-weight", type=positive_float, default=1.0,
+                        help="factor of the rotation term against the translation term of --pose-loss "
+                             "disentangled (default 1: a mm of either weighs the same)")
 
 
 def _run_options(parser):
@@ -153,7 +163,7 @@ def _run_options(parser):
                              "warm-up to --lr over --warmup-steps, then cosine decay to 0 at the last step")
     parser.add_argument("--warmup-steps", type=int, default=0,
                         help="steps of the linear warm-up of --lr-schedule cosine (default 0)")
-    parser.add_argument("--transformation-weight", type=_positive_float, default=ORIGINAL_TRANSFORMATION_WEIGHT,
+    parser.add_argument("--transformation-weight", type=positive_float, default=ORIGINAL_TRANSFORMATION_WEIGHT,
                         help=f"weight of the transformation (pose) loss (default {ORIGINAL_TRANSFORMATION_WEIGHT:g}, "
                              "the original's; classification and box losses weigh 1)")
     parser.add_argument("--run-eagerly", action="store_true", help="no tf.function (debugging; slow per step)")
@@ -194,10 +204,11 @@ def parse_args(argv=None) -> argparse.Namespace:
             args = resumed_arguments(args, parser)
         elif args.dataset_type is None:
             raise BadInput(f"choose a dataset: {DATASET_USAGE} (or --resume RUN)")
-        validate_args(args)
         if args.resume is None and dataset_entry(args.dataset_type).dataset_path(args) is None:
             given = given_options(parser, argv) | ({"object_id"} if getattr(args, "object_id", None) else set())
             args.recipe = apply_recipe(args, given)
+        # After the recipe, so that its values are checked with the rest.
+        validate_args(args)
     except (BadInput, DatasetError, InputError) as error:
         parser.error(str(error))
     return args
@@ -221,9 +232,15 @@ def validate_args(args) -> None:
         raise BadInput(f"--score-threshold must be in [0, 1], got {args.score_threshold}")
     if args.scale_activation == "exp_offset" and not args.scale_offset >= 0:
         raise BadInput(f"--scale-offset must be >= 0, got {args.scale_offset}")
+    if not args.volume_weight >= 0.0 or args.volume_weight == float("inf"):
+        raise BadInput(f"--volume-weight must be a finite number >= 0, got {args.volume_weight}")
     if args.symmetric_loss == "add_s_volume" and not args.scale_subnet:
         raise BadInput("--symmetric-loss add_s_volume needs --scale-subnet (without a predicted scale "
                        "the extent term is always 0)")
+    if args.rotation_weight != 1.0 and args.pose_loss != "disentangled":
+        raise BadInput(f"--rotation-weight {args.rotation_weight:g} weighs the rotation against the translation "
+                       f"term of --pose-loss disentangled; --pose-loss {args.pose_loss} has one term: add "
+                       "--pose-loss disentangled or drop --rotation-weight")
     if args.one_class and not entry.one_class:
         one_class_datasets = [name for name, other in DATASETS.items() if other.one_class]
         raise BadInput(f"--one-class applies to {' and '.join(one_class_datasets)}, not to {entry.name}")

@@ -8,7 +8,7 @@ import os
 import keras
 import tensorflow as tf
 
-STRATEGIES = ("none", "mirrored", "multi_worker")
+from epose.apps.training.cli import MIXED_PRECISION_CHOICES, PRECISION_POLICIES, STRATEGIES
 
 
 class MultiWorkerMirroredStrategy(tf.distribute.MultiWorkerMirroredStrategy):
@@ -90,23 +90,8 @@ def is_chief() -> bool:
     return task.get("type") == "worker" and int(task.get("index", 0)) == 0 and not has_chief
 
 
-# ``--mixed-precision`` values and the Keras dtype policy each one sets.
-PRECISION_POLICIES = {"bf16": "mixed_bfloat16", "fp16": "mixed_float16"}
-MIXED_PRECISION_CHOICES = ("auto", *PRECISION_POLICIES)
 # /proc/cpuinfo flags of CPUs with bfloat16 matrix units (Intel AMX) or dot products (AVX512-BF16).
 BF16_CPU_FLAGS = ("amx_bf16", "avx512_bf16")
-
-
-def explicit_mixed_precision(argv):
-    """``argv`` (list of str) with a bare ``--mixed-precision`` written ``--mixed-precision=auto``.
-
-    The flag takes an optional value; argparse would otherwise take the
-    dataset subcommand that follows a bare flag (``--mixed-precision linemod
-    PATH``) for its value.
-    """
-    return ["--mixed-precision=auto" if item == "--mixed-precision" and
-            (k + 1 == len(argv) or argv[k + 1] not in MIXED_PRECISION_CHOICES) else item
-            for k, item in enumerate(argv)]
 
 
 def cpu_has_bf16(cpuinfo=None) -> bool:

@@ -4,20 +4,12 @@ from __future__ import annotations
 
 import keras
 
-from efficientpose.losses import DEFAULT_LOSS_WEIGHTS
 from efficientpose.model import ORIGINAL_CLIPNORM, build_efficientpose, original_optimizer
 from efficientpose.schedules import WarmupCosine
 from efficientpose.weights import WeightsMismatchError, load_weights
 from epose.apps.runs import BadInput
-from epose.core.config import ROTATION_PARAMETERS
+from epose.core.config import DEFAULT_LOSS_WEIGHTS, IMAGENET_NOTOP_SHA256, IMAGENET_URL, ROTATION_PARAMETERS
 
-# ImageNet EfficientNet weights of the original (qubvel/efficientnet, autoaugment, no top).
-IMAGENET_URL = "https://github.com/Callidior/keras-applications/releases/download/efficientnet/"
-IMAGENET_NOTOP_SHA256 = {
-    0: "c1421ad80a9fc67c2cc4000f666aa50789ce39eedb4e06d531b0c593890ccff3",
-    1: "75de265d03ac52fa74f2f510455ba64f9c7c5fd96dc923cd4bfefa3d680c4b68",
-    2: "433b60584fafba1ea3de07443b74cfd32ce004a012020b07ef69e22ba8669333",
-}
 # Names of the backbone layers (EfficientNet naming, fixed by the weight contract).
 BACKBONE_PREFIXES = ("stem_", "block")
 
@@ -118,4 +110,5 @@ def compile_model(model, generator, args) -> None:
     model.compile(optimizer=optimizer_of(args), loss_weights=weights,
                   model_points=generator.get_all_3d_model_points_array_for_loss(),
                   symmetric_loss=args.symmetric_loss, volume_weight=args.volume_weight,
-                  pose_loss=args.pose_loss, run_eagerly=bool(args.run_eagerly))
+                  pose_loss=args.pose_loss,
+                  rotation_weight=args.rotation_weight, run_eagerly=bool(args.run_eagerly))

@@ -21,9 +21,8 @@ import argparse
 import contextlib
 import pathlib
 
-from epose.apps.runs import (CHECKPOINT_DIR, CONFIG_FILE, STATE_FILE, BadInput, check_weights_file, read_run_config,
-                             read_state)
-from epose.apps.training.callbacks import HISTORY_FILE
+from epose.apps.runs import (CHECKPOINT_DIR, CONFIG_FILE, HISTORY_FILE, STATE_FILE, BadInput, check_weights_file,
+                             read_run_config, read_state)
 from epose.core import cli
 from epose.core.files import write_atomically
 from epose.core.locks import FolderLock, FolderLocked

@@ -33,12 +33,10 @@ import time
 
 import keras
 
-from epose.apps.cli_contract import run_cli
-from epose.apps.runs import (CHECKPOINT_DIR, CONFIG_FILE, RUN_FORMAT, RUN_VERSION, STATE_FILE, BadInput, cubes_record,
-                             read_state)
+from epose.apps.runs import (CHECKPOINT_DIR, CONFIG_FILE, HISTORY_FILE, RUN_FORMAT, RUN_VERSION, STATE_FILE, BadInput,
+                             cubes_record, read_state)
 from epose.apps.training import network
-from epose.apps.training.callbacks import (HISTORY_FILE, InterruptBetweenSteps, NaNLossError, Progress,
-                                          create_callbacks, monitors)
+from epose.apps.training.callbacks import InterruptBetweenSteps, NaNLossError, Progress, create_callbacks, monitors
 from epose.apps.training.cli import ORIGINAL_STEPS, parse_args
 from epose.apps.training.distribute import create_strategy, is_chief, set_precision, sharded_batches
 from epose.apps.training.recipe import warmup_steps
@@ -214,7 +212,11 @@ def train(argv=None, extra_callbacks=()) -> TrainResult:
         TrainResult. Raises ``BadInput`` for bad input, ``epose.core.cli.Interrupted``
         (a KeyboardInterrupt naming the resume command) on Ctrl-C.
     """
-    args = parse_args(argv)
+    return train_with(parse_args(argv), extra_callbacks)
+
+
+def train_with(args, extra_callbacks=()) -> TrainResult:
+    """``train`` of arguments that ``epose.apps.training.cli.parse_args`` has parsed and checked."""
     _complete_arguments(args)
     with locked_run_folder(args, write=is_chief()) as (run_dir, state):
         try:
@@ -271,7 +273,3 @@ def _train(args, run_dir, state, extra_callbacks) -> TrainResult:
                            use_multiprocessing=args.multiprocessing, max_queue_size=args.max_queue_size)
     return _fit(model, data, validation_generator, args, callbacks, run_dir, initial_epoch)
 
-
-def main(argv=None) -> int:
-    """Entry point of ``train.py``; returns the exit code (0, 2 bad input, 3 NaN loss, 130 on Ctrl-C)."""
-    return run_cli(lambda arguments: train(arguments).exit_code, argv, prog="train.py")
