@@ -8,6 +8,8 @@
     python benchmark.py synthetic    # synthetic renderer images/s
     python benchmark.py learning     # held-out ADD(-S) after a training budget, from scratch
     python benchmark.py precision    # held-out ADD(-S) of a trained model in OpenVINO f32, bf16, int8
+    python benchmark.py gradients    # each loss term's gradient on the layers the heads share
+    python benchmark.py probe        # the rotation a linear readout finds in those layers
 
 Each benchmark has its own options: ``python benchmark.py NAME -h``. Exit codes as every
 script's (``epose.core.cli``): 0, 2 for bad input, 130 on Ctrl-C.
@@ -28,6 +30,8 @@ BENCHMARKS = {
     "synthetic": "benchmarks.bench_synthetic",
     "learning": "benchmarks.bench_learning",
     "precision": "benchmarks.bench_precision",
+    "gradients": "benchmarks.bench_gradients",
+    "probe": "benchmarks.bench_probe",
 }
 
 

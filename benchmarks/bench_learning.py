@@ -69,6 +69,10 @@ VARIANTS = {
                  what="the recipe (6D rotation, disentangled pose loss), mesh points in the loss"),
     "joint": dict(flags=RECIPE + ["--loss-points", "mesh", "--pose-loss", "joint"], paper=None,
                   what="the recipe with the original's joint point loss of the pose, mesh points in the loss"),
+    # From random weights the translation term dominates the gradient on the shared layers
+    # (python benchmark.py gradients; docs/RESULTS.md): the rotation term weighed 10 times.
+    "rotation_weight_10": dict(flags=RECIPE + ["--loss-points", "mesh", "--rotation-weight", "10"], paper=None,
+                               what="the recipe with the rotation term of the pose loss weighed 10 times"),
     "axis_angle": dict(flags=RECIPE + ["--loss-points", "mesh", "--rotation", "axis_angle"], paper=None,
                        what="the recipe with the original's axis-angle rotation, mesh points in the loss"),
     # The held-out images turn at most 30 degrees about the optical axis; the original's 6DoF

@@ -1,0 +1,42 @@
+"""benchmark.py probe: the ridge readout of the rotation and its scores, on made-up features."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from benchmarks.bench_probe import nearest_rotations, readout_errors, ridge_readout
+
+
+def test_nearest_rotations_are_rotations_and_keep_a_rotation():
+    rng = np.random.default_rng(0)
+    rotations = Rotation.random(5, random_state=1).as_matrix()
+    np.testing.assert_allclose(nearest_rotations(rotations), rotations, atol=1e-9)
+    projected = nearest_rotations(rng.normal(size=(20, 9)))
+    np.testing.assert_allclose(projected @ np.swapaxes(projected, 1, 2), np.broadcast_to(np.eye(3), (20, 3, 3)),
+                               atol=1e-9)
+    np.testing.assert_allclose(np.linalg.det(projected), 1.0, atol=1e-9)  # no reflection
+
+
+def test_ridge_readout_recovers_a_linear_map_and_leaves_the_bias_unpenalised():
+    rng = np.random.default_rng(2)
+    x = rng.normal(size=(200, 6))
+    y = x @ rng.normal(size=(6, 3)) + 5.0
+    np.testing.assert_allclose(ridge_readout(x, y, x[:10], ridge=1e-6), y[:10], atol=1e-4)
+    # A huge penalty leaves only the bias: the mean of the targets.
+    np.testing.assert_allclose(ridge_readout(x, y, x[:3], ridge=1e9), np.repeat(y.mean(0, keepdims=True), 3, 0),
+                               atol=1e-3)
+
+
+@pytest.mark.parametrize("informative", [True, False])
+def test_the_readout_finds_rotations_that_the_features_hold_and_not_others(informative):
+    rng = np.random.default_rng(3)
+    rotations = Rotation.random(600, random_state=4).as_matrix()
+    # Features: a fixed linear mix of the rotation's entries plus noise, or noise alone.
+    signal = rotations.reshape(600, 9) @ rng.normal(size=(9, 32)) if informative else 0.0
+    features = signal + 0.05 * rng.normal(size=(600, 32))
+    errors = readout_errors(features[:500], rotations[:500], features[500:], rotations[500:], ridge=1.0)
+    assert 100.0 < errors["constant_test"] < 140.0  # uniform rotations: no constant is good
+    if informative:
+        assert errors["readout_test"] < 5.0 and errors["readout_train"] < 5.0
+    else:
+        assert errors["readout_test"] > 90.0
