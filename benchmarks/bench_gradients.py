@@ -22,9 +22,10 @@ training, seeded by the run's ``--seed``) instead of its best checkpoint.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
+
+from benchmarks.run_diagnostics import add_run_options, load_run, write_results
 
 HEADS = ("box_net", "class_net", "rotation_net", "translation_net", "scaling_net")
 TERMS = ("classification", "box", "rotation", "translation")
@@ -55,11 +56,8 @@ def pose_loss_parts(loss, y_true, y_pred, translation):
 
 def _parser():
     parser = argparse.ArgumentParser(prog="python benchmark.py gradients", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--weights", required=True, metavar="RUN", help="a train.py run folder")
-    parser.add_argument("--at", choices=("best", "last", "init"), default="best",
-                        help="the run's best checkpoint, its last one, or fresh random weights (default best)")
+    add_run_options(parser, "gradients.json")
     parser.add_argument("--batches", type=int, default=8, help="training batches to take the median over (8)")
-    parser.add_argument("--json", default=None, help="write the figures to this file")
     return parser
 
 
@@ -74,20 +72,15 @@ def run(argv=None) -> dict:
     if args.json is not None:
         check_output_file(args.json, "--json", "gradients.json")
 
-    import keras
     import numpy as np
     import tensorflow as tf
 
     from efficientpose.losses import build_losses, transformation_target_layout, transformation_width
-    from epose.apps.runs import load_run_model
-    from epose.apps.training.cli import parse_args
     from epose.apps.training.run import create_generators
     from epose.core.config import DEFAULT_LOSS_WEIGHTS, ROTATION_PARAMETERS
 
-    train_args = parse_args(["--resume", args.weights])
-    keras.utils.set_random_seed(int(train_args.seed))
+    train_args, model = load_run(args.weights, args.at)
     generator = create_generators(train_args)["train"]
-    model = load_run_model(args.weights, weights=None if args.at == "init" else args.at)
     rotation_parameters = ROTATION_PARAMETERS[train_args.rotation]
     losses = build_losses(generator.get_all_3d_model_points_array_for_loss(), scale_subnet=train_args.scale_subnet,
                           symmetric_loss=train_args.symmetric_loss, volume_weight=train_args.volume_weight,
@@ -129,18 +122,13 @@ def run(argv=None) -> dict:
 
 def main(argv=None):
     """Prints the table and writes the JSON; returns 0 (bad input raises ``BadInput``: exit 2 in benchmark.py)."""
-    from epose.core.files import write_atomically
-
     results = run(argv)
     print(f"{results['weights']} ({results['at']}), {results['batches']} training batches, "
           f"pose loss {results['pose_loss']}, rotation weight {results['rotation_weight']:g}:")
     print(f"{'term':<16}{'weighted loss':>14}{'gradient on shared layers':>28}{'share':>8}")
     for term, row in results["terms"].items():
         print(f"{term:<16}{row['loss']:>14.4f}{row['shared_gradient_norm']:>28.4f}{row['share']:>8.1%}")
-    path = results.pop("json")
-    if path is not None:
-        write_atomically(path, json.dumps(results, indent=2))
-        print(f"Written to {path}")
+    write_results(results, results.pop("json"))
     return 0
 
 

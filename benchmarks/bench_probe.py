@@ -9,9 +9,12 @@ object's rotation matrix is fitted on the training images; its predictions,
 projected to the nearest rotation, are scored by the rotation error
 (degrees) on both splits. The constant guess (the projected mean of the
 training rotations) is the floor; ``--at init`` gives the same readout of the
-model's fresh random weights, the head's own error is what ``evaluate.py``
-reports. A readout well below the head's error says that the information is
-in the features and that the head does not use it.
+model's fresh random weights. The rotation head's own prediction, averaged
+over the object's positive anchors, is scored on the same images, with its
+spread (the mean angle of its rotations from their own mean: 0 for a head
+that gives every image one rotation). A readout well below the head's error
+says that the information is in the features and that the head does not use
+it.
 
     python benchmark.py probe --weights RUN [--at best|last|init] [--ridge 10] [--json probe.json]
 """
@@ -19,11 +22,11 @@ in the features and that the head does not use it.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 import numpy as np
 
+from benchmarks.run_diagnostics import add_run_options, load_run, write_results
 from eval.metrics import rotation_error
 
 
@@ -69,42 +72,65 @@ def readout_errors(train_x, train_r, test_x, test_r, ridge):
 
 def _parser():
     parser = argparse.ArgumentParser(prog="python benchmark.py probe", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--weights", required=True, metavar="RUN", help="a train.py run folder")
-    parser.add_argument("--at", choices=("best", "last", "init"), default="best",
-                        help="the run's best checkpoint, its last one, or fresh random weights (default best)")
+    add_run_options(parser, "probe.json")
     parser.add_argument("--ridge", type=float, default=10.0, help="ridge penalty on standardised features (10)")
-    parser.add_argument("--json", default=None, help="write the figures to this file")
     return parser
 
 
-def _features(model, generator, image_size):
-    """(features (N, levels x width), rotations (N, 3, 3)) of the first object of every image with one."""
+def _features(model, generator, image_size, num_rotation_parameters, chunk=16):
+    """Per image with an object: (features (N, levels x width), true rotations (N, 3, 3), the head's rotations
+    (N, 3, 3)).
+
+    The features are read at the pyramid cell of the first object's box centre; the head's rotation is the
+    mean over that object's positive anchors of its prediction there (the rotation mean: the nearest
+    rotation to the mean matrix).
+    """
     import keras
     from scipy.spatial.transform import Rotation
 
+    from efficientpose.rotations import rotation_matrix
+
     node = model.get_layer("rotation_net")._inbound_nodes[0]
     pyramid = node.input_tensors[0] if isinstance(node.input_tensors[0], (list, tuple)) else node.input_tensors
-    features = keras.Model(model.inputs, list(pyramid))
-    images, cameras, centres, rotations = [], [], [], []
-    for index in range(generator.size()):
-        inputs, _, annotations = generator.compute_inputs_targets([index], debug=True)
-        if len(annotations[0]["bboxes"]) == 0:
+    both = keras.Model(model.inputs, [*pyramid, model.get_layer("transformation").output])
+    vectors, rotations, heads = [], [], []
+    for first in range(0, generator.size(), chunk):
+        images, cameras, centres, positives = [], [], [], []
+        for index in range(first, min(first + chunk, generator.size())):
+            inputs, targets, annotations = generator.compute_inputs_targets([index], debug=True)
+            # One object an image: the positive anchors of the image are the first object's.
+            if len(annotations[0]["bboxes"]) != 1:
+                continue
+            x0, y0, x1, y1 = annotations[0]["bboxes"][0]
+            centres.append(((x0 + x1) / 2.0, (y0 + y1) / 2.0))
+            images.append(inputs[0][0])
+            cameras.append(inputs[1][0])
+            positives.append(targets["transformation"][0][:, -1] == 1)
+            rotations.append(Rotation.from_rotvec(annotations[0]["rotations"][0][:3]).as_matrix())
+        if not images:
             continue
-        x0, y0, x1, y1 = annotations[0]["bboxes"][0]
-        centres.append(((x0 + x1) / 2.0, (y0 + y1) / 2.0))
-        images.append(inputs[0][0])
-        cameras.append(inputs[1][0])
-        rotations.append(Rotation.from_rotvec(annotations[0]["rotations"][0][:3]).as_matrix())
-    levels = features.predict([np.stack(images), np.stack(cameras)], batch_size=16, verbose=0)
-    vectors = []
-    for n, (cx, cy) in enumerate(centres):
-        cells = []
-        for level in levels:
-            stride = image_size / level.shape[1]
-            row, column = min(int(cy // stride), level.shape[1] - 1), min(int(cx // stride), level.shape[2] - 1)
-            cells.append(level[n, row, column])
-        vectors.append(np.concatenate(cells))
-    return np.array(vectors), np.array(rotations)
+        *levels, transformation = both.predict_on_batch([np.stack(images), np.stack(cameras)])
+        for n, (cx, cy) in enumerate(centres):
+            cells = []
+            for level in levels:
+                stride = image_size / level.shape[1]
+                row, column = min(int(cy // stride), level.shape[1] - 1), min(int(cx // stride), level.shape[2] - 1)
+                cells.append(level[n, row, column])
+            vectors.append(np.concatenate(cells))
+            predicted = np.asarray(rotation_matrix(transformation[n][positives[n], :num_rotation_parameters],
+                                                   num_rotation_parameters))
+            heads.append(nearest_rotations(predicted.mean(0))[0] if len(predicted) else np.full((3, 3), np.nan))
+    return np.array(vectors), np.array(rotations), np.array(heads)
+
+
+def head_errors(head, truth):
+    """The head's mean rotation error (degrees) against ``truth`` and its spread: the mean angle of its
+    rotations from their own mean (0 for a head that gives every image the same rotation). Images
+    without a positive anchor (NaN) are left out."""
+    kept = np.isfinite(head).all(axis=(1, 2))
+    head, truth = head[kept], truth[kept]
+    mean = np.repeat(nearest_rotations(head.mean(0)), len(head), 0)
+    return float(np.mean(rotation_error(head, truth))), float(np.mean(rotation_error(head, mean)))
 
 
 def run(argv=None) -> dict:
@@ -118,16 +144,10 @@ def run(argv=None) -> dict:
     if args.json is not None:
         check_output_file(args.json, "--json", "probe.json")
 
-    import keras
-
-    from epose.apps.runs import load_run_model
-    from epose.apps.training.cli import parse_args
+    from epose.core.config import ROTATION_PARAMETERS
     from generators import registry
 
-    train_args = parse_args(["--resume", args.weights])
-    registry.resolve_dataset_path(train_args)
-    keras.utils.set_random_seed(int(train_args.seed))
-    model = load_run_model(args.weights, weights=None if args.at == "init" else args.at)
+    train_args, model = load_run(args.weights, args.at)
     options = dict(phi=train_args.phi, image_size=train_args.image_size, batch_size=1,
                    points=train_args.loss_points, num_points=train_args.num_loss_points,
                    scale_targets=train_args.scale_subnet, seed=int(train_args.seed))
@@ -135,9 +155,11 @@ def run(argv=None) -> dict:
     for split in ("train", "test"):
         generator = registry.create_generator(train_args, split, shuffle=False, use_6dof_augmentation=False,
                                               use_color_augmentation=False, **options)
-        splits[split] = _features(model, generator, train_args.image_size)
-    (train_x, train_r), (test_x, test_r) = splits["train"], splits["test"]
+        splits[split] = _features(model, generator, train_args.image_size, ROTATION_PARAMETERS[train_args.rotation])
+    (train_x, train_r, train_head), (test_x, test_r, test_head) = splits["train"], splits["test"]
     figures = readout_errors(train_x, train_r, test_x, test_r, args.ridge)
+    figures["head_test"], figures["head_spread_test"] = head_errors(test_head, test_r)
+    figures["head_train"], figures["head_spread_train"] = head_errors(train_head, train_r)
     return {"weights": str(args.weights), "at": args.at, "ridge": args.ridge, "train_images": len(train_x),
             "test_images": len(test_x), "feature_size": int(train_x.shape[1]),
             "rotation_error_deg": figures, "json": args.json}
@@ -145,18 +167,15 @@ def run(argv=None) -> dict:
 
 def main(argv=None):
     """Prints the figures and writes the JSON; returns 0 (bad input raises ``BadInput``: exit 2 in benchmark.py)."""
-    from epose.core.files import write_atomically
-
     results = run(argv)
     errors = results["rotation_error_deg"]
     print(f"{results['weights']} ({results['at']}): {results['feature_size']} features at the object's centre, "
           f"ridge {results['ridge']:g}, {results['train_images']} training / {results['test_images']} held-out images")
     print(f"rotation error (deg): constant guess {errors['constant_test']:.1f} held out; linear readout "
-          f"{errors['readout_test']:.1f} held out, {errors['readout_train']:.1f} on the training images")
-    path = results.pop("json")
-    if path is not None:
-        write_atomically(path, json.dumps(results, indent=2))
-        print(f"Written to {path}")
+          f"{errors['readout_test']:.1f} held out, {errors['readout_train']:.1f} on the training images; "
+          f"the rotation head {errors['head_test']:.1f} held out, {errors['head_train']:.1f} on the training images "
+          f"(its rotations {errors['head_spread_test']:.1f} deg from their mean)")
+    write_results(results, results.pop("json"))
     return 0
 
 

@@ -1,10 +1,12 @@
-"""benchmark.py gradients: the pose loss split into its rotation and translation parts; one tiny run."""
+"""benchmark.py gradients: the pose loss split into its rotation and translation parts; one tiny run, which
+benchmark.py probe reads as well."""
 
 import json
 
 import numpy as np
 import pytest
 
+from benchmarks import bench_probe
 from benchmarks.bench_gradients import TERMS, main, pose_loss_parts
 from efficientpose.losses import TransformationLoss, transformation_target_layout
 from epose.core.geometry import cube_corners
@@ -66,3 +68,10 @@ def test_a_tiny_run_gives_each_term_its_gradient_on_the_shared_layers(tmp_path, 
         # The heads' own weights are not counted: the backbone and the BiFPN only.
         assert 0 < figures["shared_variables"] < len(result.model.training.trainable_variables)
     assert "gradient on shared layers" in capsys.readouterr().out
+
+    # The probe of the same run: one feature vector of 5 levels x the BiFPN width per image.
+    assert bench_probe.main(["--weights", str(result.run_dir), "--json", str(written)]) == 0
+    probe = json.loads(written.read_text())
+    assert (probe["train_images"], probe["test_images"], probe["feature_size"]) == (5, 1, 5 * 64)
+    assert all(0.0 <= value <= 180.0 for value in probe["rotation_error_deg"].values())
+    assert "linear readout" in capsys.readouterr().out

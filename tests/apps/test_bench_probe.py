@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from benchmarks.bench_probe import nearest_rotations, readout_errors, ridge_readout
+from benchmarks.bench_probe import head_errors, nearest_rotations, readout_errors, ridge_readout
 
 
 def test_nearest_rotations_are_rotations_and_keep_a_rotation():
@@ -40,3 +40,19 @@ def test_the_readout_finds_rotations_that_the_features_hold_and_not_others(infor
         assert errors["readout_test"] < 5.0 and errors["readout_train"] < 5.0
     else:
         assert errors["readout_test"] > 90.0
+
+
+def test_a_head_that_gives_one_rotation_has_no_spread_and_images_without_anchors_are_left_out():
+    truth = Rotation.random(50, random_state=5).as_matrix()
+    constant = np.repeat(Rotation.from_euler("z", 30, degrees=True).as_matrix()[None], 50, 0)
+    constant[7] = np.nan  # an image without a positive anchor
+    error, spread = head_errors(constant, truth)
+    assert spread == pytest.approx(0.0, abs=1e-5)
+    kept = np.ones(50, bool)
+    kept[7] = False
+    expected = np.degrees(np.arccos(np.clip((np.trace(np.swapaxes(constant[kept], 1, 2) @ truth[kept], axis1=1,
+                                                      axis2=2) - 1) / 2, -1, 1)))
+    assert error == pytest.approx(expected.mean(), rel=1e-6)
+    # A head that is right everywhere: no error, and the spread of the true rotations themselves.
+    error, spread = head_errors(truth, truth)
+    assert error == pytest.approx(0.0, abs=1e-5) and spread > 60.0

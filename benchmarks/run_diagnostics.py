@@ -1,0 +1,45 @@
+"""What the diagnostics of a training run share (``benchmark.py gradients`` and ``probe``).
+
+Each takes a train.py run folder, rebuilds its model at one of its checkpoints
+(or with fresh random weights) and its training arguments, and writes its
+figures as JSON.
+"""
+
+from __future__ import annotations
+
+import json
+
+AT = ("best", "last", "init")
+
+
+def add_run_options(parser, json_name):
+    """``--weights RUN``, ``--at best|last|init`` and ``--json FILE`` (default name ``json_name``)."""
+    parser.add_argument("--weights", required=True, metavar="RUN", help="a train.py run folder")
+    parser.add_argument("--at", choices=AT, default="best",
+                        help="the run's best checkpoint, its last one, or fresh random weights (default best)")
+    parser.add_argument("--json", default=None, help=f"write the figures to this file (e.g. {json_name})")
+
+
+def load_run(run_dir, at):
+    """(training arguments, model) of a run folder: the arguments as ``--resume`` reads them (dataset path
+    resolved), the model with the ``at`` checkpoint or, for ``"init"``, with random weights seeded by the
+    run's ``--seed``."""
+    import keras
+
+    from epose.apps.runs import load_run_model
+    from epose.apps.training.cli import parse_args
+    from generators import registry
+
+    arguments = parse_args(["--resume", str(run_dir)])
+    registry.resolve_dataset_path(arguments)
+    keras.utils.set_random_seed(int(arguments.seed))
+    return arguments, load_run_model(run_dir, weights=None if at == "init" else at)
+
+
+def write_results(results, path) -> None:
+    """Writes ``results`` as JSON to ``path`` (replaced whole or not at all) and says so; nothing if None."""
+    from epose.core.files import write_atomically
+
+    if path is not None:
+        write_atomically(path, json.dumps(results, indent=2))
+        print(f"Written to {path}")
