@@ -25,7 +25,7 @@ import argparse
 import statistics
 import sys
 
-from benchmarks.run_diagnostics import add_run_options, load_run, write_results
+from benchmarks.run_diagnostics import add_run_options, check_run, load_run, write_results
 
 HEADS = ("box_net", "class_net", "rotation_net", "translation_net", "scaling_net")
 TERMS = ("classification", "box", "rotation", "translation")
@@ -69,6 +69,7 @@ def run(argv=None) -> dict:
     args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
     if args.batches < 1:
         raise BadInput(f"--batches must be >= 1, got {args.batches}")
+    check_run(args.weights)
     if args.json is not None:
         check_output_file(args.json, "--json", "gradients.json")
 

@@ -26,7 +26,7 @@ import sys
 
 import numpy as np
 
-from benchmarks.run_diagnostics import add_run_options, load_run, write_results
+from benchmarks.run_diagnostics import add_run_options, check_run, load_run, write_results
 from eval.metrics import rotation_error
 
 
@@ -141,6 +141,7 @@ def run(argv=None) -> dict:
     args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
     if not args.ridge > 0:
         raise BadInput(f"--ridge must be > 0, got {args.ridge}")
+    check_run(args.weights)
     if args.json is not None:
         check_output_file(args.json, "--json", "probe.json")
 

@@ -20,6 +20,16 @@ def add_run_options(parser, json_name):
     parser.add_argument("--json", default=None, help=f"write the figures to this file (e.g. {json_name})")
 
 
+def check_run(run_dir) -> None:
+    """Raises ``BadInput`` naming ``--weights`` unless ``run_dir`` holds a train.py run (its config.json)."""
+    from epose.apps.runs import BadInput, read_run_config
+
+    try:
+        read_run_config(run_dir)
+    except BadInput as error:
+        raise BadInput(f"--weights {run_dir}: {error}") from None
+
+
 def load_run(run_dir, at):
     """(training arguments, model) of a run folder: the arguments as ``--resume`` reads them (dataset path
     resolved), the model with the ``at`` checkpoint or, for ``"init"``, with random weights seeded by the
@@ -30,6 +40,7 @@ def load_run(run_dir, at):
     from epose.apps.training.cli import parse_args
     from generators import registry
 
+    check_run(run_dir)  # named as --weights, before train.py's parser reads the folder
     arguments = parse_args(["--resume", str(run_dir)])
     registry.resolve_dataset_path(arguments)
     keras.utils.set_random_seed(int(arguments.seed))

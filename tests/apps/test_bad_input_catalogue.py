@@ -176,6 +176,10 @@ CASES = [
      ["invalid choice: 'nope'", "'learning'"]),
     ("benchmark: an unknown runtime", ["benchmark.py", "runtime", "--runtimes", "nope"], "benchmark.py",
      ["unknown runtimes ['nope']; choose from", "'openvino-int8'"]),
+    ("benchmark: gradients of a folder without a run", ["benchmark.py", "gradients", "--weights", "{tmp}/empty"],
+     "benchmark.py", ["--weights", "empty is not a run folder", "config.json does not exist"]),
+    ("benchmark: probe of a folder without a run", ["benchmark.py", "probe", "--weights", "{tmp}/empty"],
+     "benchmark.py", ["--weights", "empty is not a run folder"]),
 ]
 
 
