@@ -145,19 +145,15 @@ def run(argv=None) -> dict:
     if args.json is not None:
         check_output_file(args.json, "--json", "probe.json")
 
+    from epose.apps.training.run import create_generators
     from epose.core.config import ROTATION_PARAMETERS
-    from generators import registry
 
     train_args, model = load_run(args.weights, args.at)
-    options = dict(phi=train_args.phi, image_size=train_args.image_size, batch_size=1,
-                   points=train_args.loss_points, num_points=train_args.num_loss_points,
-                   scale_targets=train_args.scale_subnet, seed=int(train_args.seed))
-    splits = {}
-    for split in ("train", "test"):
-        generator = registry.create_generator(train_args, split, shuffle=False, use_6dof_augmentation=False,
-                                              use_color_augmentation=False, **options)
-        splits[split] = _features(model, generator, train_args.image_size, ROTATION_PARAMETERS[train_args.rotation])
-    (train_x, train_r, train_head), (test_x, test_r, test_head) = splits["train"], splits["test"]
+    # The images as they are: each is read by its index, so the training split's shuffling does not matter.
+    generators = create_generators(train_args, augment=False)
+    (train_x, train_r, train_head), (test_x, test_r, test_head) = (
+        _features(model, generators[split], train_args.image_size, ROTATION_PARAMETERS[train_args.rotation])
+        for split in ("train", "validation"))
     figures = readout_errors(train_x, train_r, test_x, test_r, args.ridge)
     figures["head_test"], figures["head_spread_test"] = head_errors(test_head, test_r)
     figures["head_train"], figures["head_spread_train"] = head_errors(train_head, train_r)

@@ -31,18 +31,15 @@ def check_run(run_dir) -> None:
 
 
 def load_run(run_dir, at):
-    """(training arguments, model) of a run folder: the arguments as ``--resume`` reads them (dataset path
-    resolved), the model with the ``at`` checkpoint or, for ``"init"``, with random weights seeded by the
-    run's ``--seed``."""
+    """(training arguments, model) of a run folder that ``check_run`` accepted: the arguments as
+    ``--resume`` reads them, the model with the ``at`` checkpoint or, for ``"init"``, with random weights
+    seeded by the run's ``--seed``."""
     import keras
 
     from epose.apps.runs import load_run_model
     from epose.apps.training.cli import parse_args
-    from generators import registry
 
-    check_run(run_dir)  # named as --weights, before train.py's parser reads the folder
     arguments = parse_args(["--resume", str(run_dir)])
-    registry.resolve_dataset_path(arguments)
     keras.utils.set_random_seed(int(arguments.seed))
     return arguments, load_run_model(run_dir, weights=None if at == "init" else at)
 

@@ -19,11 +19,11 @@ Nothing here imports TensorFlow or the project's other modules.
 from __future__ import annotations
 
 import argparse
-import math
 import contextlib
 import copy
 import errno
 import json
+import math
 import os
 import sys
 

@@ -63,8 +63,8 @@ def test_an_output_in_a_folder_without_write_permission_is_refused_before_any_wo
     weights = tmp_path / "weights.h5"  # never read: the outputs are checked first
     filled = [part.format(locked=locked, data=data, weights=weights) for part in command]
     target = next(part for part in filled if part.startswith(str(locked)))
-    line = bad(run(env, *filled, preexec_fn=permissions_apply), prog, f"{option} {target}", f"the folder {locked} cannot be written",
-               alone=False)
+    line = bad(run(env, *filled, preexec_fn=permissions_apply), prog, f"{option} {target}",
+               f"the folder {locked} cannot be written", alone=False)
     assert "no permission" in line
     assert sorted(os.listdir(locked)) == ["report.json"]
 

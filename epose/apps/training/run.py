@@ -77,12 +77,15 @@ class TrainResult:
 # === Data ===
 
 
-def create_generators(args) -> dict:
+def create_generators(args, augment=True) -> dict:
     """Training and evaluation generators of the arguments.
 
+    ``augment`` False gives a training split without any augmentation (to
+    look at the training images as they are, not to train on).
+
     Returns:
-        dict ``train`` (augmented, shuffled) and ``validation`` (test split,
-        in order, no augmentation), the latter with the training split's
+        dict ``train`` (augmented unless ``augment`` is False, shuffled) and
+        ``validation`` (test split, in order, no augmentation), the latter with the training split's
         class priors where the dataset has no meshes. Raises
         ``registry.DatasetError`` for a dataset that cannot be read.
     """
@@ -97,8 +100,8 @@ def create_generators(args) -> dict:
     if getattr(args, "rotation_augmentation", None) is not None:
         augmentation["rotation_range"] = (-args.rotation_augmentation, args.rotation_augmentation)
     train = registry.create_generator(
-        args, "train", shuffle=True, use_6dof_augmentation=not args.no_6dof_augmentation,
-        use_color_augmentation=not args.no_color_augmentation, **options, **augmentation)
+        args, "train", shuffle=True, use_6dof_augmentation=augment and not args.no_6dof_augmentation,
+        use_color_augmentation=augment and not args.no_color_augmentation, **options, **augmentation)
     if not registry.dataset_entry(args.dataset_type).has_meshes:
         options["size_priors"] = train.size_priors_m
     validation = registry.create_generator(args, "test", shuffle=False, use_6dof_augmentation=False,
