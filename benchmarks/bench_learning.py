@@ -79,6 +79,12 @@ VARIANTS = {
     # augmentation turns the training images by any angle, a wider space of rotations to learn.
     "rotation_30": dict(flags=RECIPE + ["--loss-points", "mesh", "--rotation-augmentation", "30"], paper=None,
                         what="the recipe, the 6DoF augmentation's in-plane turn within +-30 degrees"),
+    # A fresh rotation head fitted on the frozen features of a trained base run learns the rotation
+    # without the full-circle in-plane turn and not with it (docs/RESULTS.md); the features themselves
+    # take the rotation only when its term has a share of their gradient: both changes at once.
+    "rotation_30_weight_10": dict(
+        flags=RECIPE + ["--loss-points", "mesh", "--rotation-augmentation", "30", "--rotation-weight", "10"],
+        paper=None, what="the recipe, the in-plane turn within +-30 degrees and the rotation term weighed 10 times"),
     "no_6dof": dict(flags=RECIPE + ["--loss-points", "mesh", "--no-6dof-augmentation"], paper=None,
                     what="the recipe without 6DoF augmentation"),
     "cube": dict(flags=RECIPE + ["--loss-points", "cube"], paper=0.91,
