@@ -10,6 +10,7 @@
     python benchmark.py precision    # held-out ADD(-S) of a trained model in OpenVINO f32, bf16, int8
     python benchmark.py gradients    # each loss term's gradient on the layers the heads share
     python benchmark.py probe        # the rotation a linear readout finds in those layers
+    python benchmark.py headfit      # the rotation a fresh head learns from those layers, frozen
 
 Each benchmark has its own options: ``python benchmark.py NAME -h``. Exit codes as every
 script's (``epose.core.cli``): 0, 2 for bad input, 130 on Ctrl-C.
@@ -32,6 +33,7 @@ BENCHMARKS = {
     "precision": "benchmarks.bench_precision",
     "gradients": "benchmarks.bench_gradients",
     "probe": "benchmarks.bench_probe",
+    "headfit": "benchmarks.bench_headfit",
 }
 
 

@@ -11,7 +11,8 @@ every machine); the run stops at the budget in any case.
 Written to ``--out``: ``learning.json`` (held-out figures per variant, the
 curve, the exact ``train.py`` command) and ``learning.png`` (the curves).
 
-    python benchmark.py learning [--minutes 30] [--steps N] [--variant base ...] [--out DIR] [--full]
+    python benchmark.py learning [--minutes 30] [--steps N] [--variant base ...] [--recipe current|full_circle]
+        [--out DIR] [--full]
 
 The CPU protocol trains at 256 px, batch 4, on 800 training images (200
 held out); ``--full`` is the 512 px protocol for a GPU (1600 / 400 images,
@@ -36,7 +37,7 @@ import time
 import keras
 
 from epose.apps.training import train
-from epose.apps.training.recipe import recipe_flags, warmup_steps
+from epose.apps.training.recipe import BUILT_IN_RECIPE, FULL_CIRCLE_DEFAULTS, REQUIRES, recipe_flags, warmup_steps
 from epose.apps.training.run import TRACE_FIRST_MIN_STEPS
 from epose.core.cli import check_output_file, check_output_folder
 from epose.core.files import write_atomically
@@ -57,39 +58,41 @@ PARTNER = ("duck", 9)
 # Occlusion objects without the symmetric ones of the built-in data: the lego brick (8) and
 # eggbox's and glue's slots, the torus (10) and the ball (11).
 ASYMMETRIC_OCCLUSION_IDS = ["1", "5", "6", "9", "12"]
-# train.py's from-scratch recipe; the protocol sets the image and batch size and the length.
-RECIPE = recipe_flags(exclude=("image_size", "batch_size", "epochs"))
-SCALE = RECIPE + ["--scale-subnet", "--norm", "batch", "--loss-points", "cube"]
+# The recipes a variant is trained with (``--recipe``), by the recipe options each leaves at train.py's
+# defaults: "current" is train.py's from-scratch recipe; "full_circle" is that recipe with the original's
+# full-circle in-plane turn and the rotation term weighed 1, the recipe of the figures measured before
+# the fourth session of 2026-12-21. The protocol sets the image and batch size and the length.
+RECIPES = {"current": (), "full_circle": FULL_CIRCLE_DEFAULTS}
+PROTOCOL_OPTIONS = ("image_size", "batch_size", "epochs")
+SCALE = ["--scale-subnet", "--norm", "batch", "--loss-points", "cube"]
 ONE_CLASS = SCALE + ["--one-class"]
-# Each variant: train.py flags, the dataset ("linemod": the bunny; "swapped": the same images with the
-# partner's model beside; "occlusion": every object in every image), flags after the dataset
-# subcommand, the paper's ADD(-S) (ePose, Table 1) and what it is.
+# Each variant: train.py flags beside the recipe's (``recipe=False``: none of the recipe's), the
+# dataset ("linemod": the bunny; "swapped": the same images with the partner's model beside;
+# "occlusion": every object in every image), flags after the dataset subcommand, the paper's ADD(-S)
+# (ePose, Table 1) and what it is.
 VARIANTS = {
-    "base": dict(flags=RECIPE + ["--loss-points", "mesh"], paper=None,
-                 what="the recipe (6D rotation, disentangled pose loss), mesh points in the loss"),
-    "joint": dict(flags=RECIPE + ["--loss-points", "mesh", "--pose-loss", "joint"], paper=None,
+    "base": dict(flags=["--loss-points", "mesh"], paper=None,
+                 what="the recipe (6D rotation, disentangled pose loss, in-plane turn within +-30 degrees, "
+                      "rotation term weighed 10), mesh points in the loss"),
+    "joint": dict(flags=["--loss-points", "mesh", "--pose-loss", "joint"], paper=None,
                   what="the recipe with the original's joint point loss of the pose, mesh points in the loss"),
     # From random weights the translation term dominates the gradient on the shared layers
-    # (python benchmark.py gradients; docs/RESULTS.md): the rotation term weighed 10 times.
-    "rotation_weight_10": dict(flags=RECIPE + ["--loss-points", "mesh", "--rotation-weight", "10"], paper=None,
+    # (python benchmark.py gradients; docs/RESULTS.md): the rotation term weighed 10 times, as the
+    # current recipe does; a change with --recipe full_circle only.
+    "rotation_weight_10": dict(flags=["--loss-points", "mesh", "--rotation-weight", "10"], paper=None,
                                what="the recipe with the rotation term of the pose loss weighed 10 times"),
-    "axis_angle": dict(flags=RECIPE + ["--loss-points", "mesh", "--rotation", "axis_angle"], paper=None,
+    "axis_angle": dict(flags=["--loss-points", "mesh", "--rotation", "axis_angle"], paper=None,
                        what="the recipe with the original's axis-angle rotation, mesh points in the loss"),
     # The held-out images turn at most 30 degrees about the optical axis; the original's 6DoF
     # augmentation turns the training images by any angle, a wider space of rotations to learn.
-    "rotation_30": dict(flags=RECIPE + ["--loss-points", "mesh", "--rotation-augmentation", "30"], paper=None,
+    # The current recipe turns them within +-30 degrees too; a change with --recipe full_circle only.
+    "rotation_30": dict(flags=["--loss-points", "mesh", "--rotation-augmentation", "30"], paper=None,
                         what="the recipe, the 6DoF augmentation's in-plane turn within +-30 degrees"),
-    # A fresh rotation head fitted on the frozen features of a trained base run learns the rotation
-    # without the full-circle in-plane turn and not with it (docs/RESULTS.md); the features themselves
-    # take the rotation only when its term has a share of their gradient: both changes at once.
-    "rotation_30_weight_10": dict(
-        flags=RECIPE + ["--loss-points", "mesh", "--rotation-augmentation", "30", "--rotation-weight", "10"],
-        paper=None, what="the recipe, the in-plane turn within +-30 degrees and the rotation term weighed 10 times"),
-    "no_6dof": dict(flags=RECIPE + ["--loss-points", "mesh", "--no-6dof-augmentation"], paper=None,
+    "no_6dof": dict(flags=["--loss-points", "mesh", "--no-6dof-augmentation"], paper=None,
                     what="the recipe without 6DoF augmentation"),
-    "cube": dict(flags=RECIPE + ["--loss-points", "cube"], paper=0.91,
+    "cube": dict(flags=["--loss-points", "cube"], paper=0.91,
                  what="the recipe, the 8 cube corners in the loss (ePose)"),
-    "swapped": dict(flags=RECIPE + ["--loss-points", "cube", "--loss-model-from", str(PARTNER[1])], paper=0.83,
+    "swapped": dict(flags=["--loss-points", "cube", "--loss-model-from", str(PARTNER[1])], paper=0.83,
                     data="swapped", what=f"the bunny trained with the {PARTNER[0]}'s cube corners in the loss"),
     "scale": dict(flags=SCALE, paper=0.83, what="the recipe with ePose's scale subnet (learned size)"),
     # The paper's fix of a collapsing size, on the bunny, where the linear output collapses too.
@@ -106,17 +109,17 @@ VARIANTS = {
                          subcommand=["--object-ids", *ASYMMETRIC_OCCLUSION_IDS],
                          what="as scale_linear with the symmetric objects left out"),
     # Is it the clutter? The base recipe on a scene without distractors, occluders or truncation.
-    "clean": dict(flags=RECIPE + ["--loss-points", "mesh"], paper=None, data="clean",
+    "clean": dict(flags=["--loss-points", "mesh"], paper=None, data="clean",
                   what="the recipe on the bunny alone in each image: no distractors or occluders, never truncated"),
     # Can the network fit the rotation at all? 16 training images, no 6DoF augmentation, scored
     # on the same 16 images: a check of the pipeline, not a held-out figure.
-    "memorize": dict(flags=RECIPE + ["--loss-points", "mesh", "--no-6dof-augmentation"], paper=None,
+    "memorize": dict(flags=["--loss-points", "mesh", "--no-6dof-augmentation"], paper=None,
                      data="memorize", steps_per_epoch=50, epochs=14,
                      what=f"the recipe on {MEMORIZE_IMAGES} training images, scored on the same images"),
-    "memorize_joint": dict(flags=RECIPE + ["--loss-points", "mesh", "--no-6dof-augmentation", "--pose-loss", "joint"],
+    "memorize_joint": dict(flags=["--loss-points", "mesh", "--no-6dof-augmentation", "--pose-loss", "joint"],
                            paper=None, data="memorize", steps_per_epoch=50, epochs=14,
                            what="as memorize with the original's joint pose loss"),
-    "original": dict(flags=["--loss-points", "mesh"], paper=None,
+    "original": dict(flags=["--loss-points", "mesh"], paper=None, recipe=False,
                      what="the original's optimisation (Adam 1e-4, frozen BatchNorm, plateau) at this protocol"),
 }
 PROBE_STEPS = 8
@@ -238,14 +241,35 @@ def _dataset_argv(variant: dict, data) -> list:
     return ["linemod", str(data), "--object-id", str(OBJECT[1]), *variant.get("subcommand", [])]
 
 
-def _argv(variant, protocol, data, seed, epochs, steps, run_dir, extra=()):
+def recipe_argv(variant: dict, recipe: str = "current") -> list:
+    """The ``recipe``'s flags for a variant: none with ``recipe=False``; otherwise all but the
+    protocol's, those the recipe leaves at their defaults and those the variant sets itself. A value
+    that holds only beside another option's (``REQUIRES``) is left out too when the variant gives
+    that option another value."""
+    if not variant.get("recipe", True):
+        return []
+    flags = variant["flags"]
+
+    def own(name):
+        option = "--" + name.replace("_", "-")
+        if option not in flags:
+            return None
+        index = flags.index(option) + 1
+        return flags[index] if index < len(flags) else True
+
+    exclude = set(PROTOCOL_OPTIONS) | set(RECIPES[recipe]) | {name for name in BUILT_IN_RECIPE if own(name)}
+    exclude |= {name for name, (other, needed) in REQUIRES.items() if own(other) not in (None, needed)}
+    return recipe_flags(exclude=tuple(exclude))
+
+
+def _argv(variant, protocol, data, seed, epochs, steps, run_dir, extra=(), recipe="current"):
     return (["--phi", "0", "--image-size", str(protocol["image_size"]), "--batch-size", str(protocol["batch_size"]),
              "--seed", str(seed), "--epochs", str(epochs), "--steps", str(steps), "--snapshot-path", str(run_dir),
              "--tensorboard-dir", "", "--workers", "1"]
-            + variant["flags"] + list(extra) + _dataset_argv(variant, data))
+            + recipe_argv(variant, recipe) + variant["flags"] + list(extra) + _dataset_argv(variant, data))
 
 
-def step_seconds(variant, protocol, data, seed) -> float:
+def step_seconds(variant, protocol, data, seed, recipe="current") -> float:
     """Median seconds of a training step of this variant, after its first (traced) steps.
 
     The probe is set up as a run of ``TRACE_FIRST_MIN_STEPS`` steps, so that it
@@ -254,7 +278,7 @@ def step_seconds(variant, protocol, data, seed) -> float:
     clock = Clock(max_steps=PROBE_STEPS)
     with tempfile.TemporaryDirectory(prefix="bench-learning-probe-") as work:
         argv = _argv(variant, protocol, data, seed, 1, max(PROBE_STEPS, TRACE_FIRST_MIN_STEPS), work,
-                     ["--no-evaluation", "--no-snapshots"])
+                     ["--no-evaluation", "--no-snapshots"], recipe)
         train(argv, extra_callbacks=[clock])
     return statistics.median(clock.step_s[2:])
 
@@ -282,7 +306,7 @@ def _figures(logs, clock, minutes) -> dict:
             "curve_translation_error_mm": [point[4] for point in clock.curve]}
 
 
-def run_variant(name, protocol, seed, minutes, out, steps=None) -> dict:
+def run_variant(name, protocol, seed, minutes, out, steps=None, recipe="current") -> dict:
     """Renders the variant's data if needed, sets the schedule's length, trains for the budget,
     returns the held-out figures.
 
@@ -294,7 +318,7 @@ def run_variant(name, protocol, seed, minutes, out, steps=None) -> dict:
     data = dataset(out, protocol, seed, variant.get("data", "linemod"))
     probe = None
     if steps is None:
-        probe = step_seconds(variant, protocol, data, seed)
+        probe = step_seconds(variant, protocol, data, seed, recipe)
         gc.collect()
         keras.backend.clear_session()
     steps_per_epoch = variant.get("steps_per_epoch") or training_images(data, variant) // protocol["batch_size"]
@@ -302,12 +326,12 @@ def run_variant(name, protocol, seed, minutes, out, steps=None) -> dict:
     # A variant with its own length keeps it; --minutes then only caps it.
     epochs = variant.get("epochs") or max(1, math.ceil(total / steps_per_epoch))
     extra = []
-    if "cosine" in variant["flags"]:
+    if "cosine" in recipe_argv(variant, recipe) + variant["flags"]:
         extra = ["--warmup-steps", str(warmup_steps(epochs, steps_per_epoch))]
-    run_dir = out / "runs" / name
+    run_dir = out / "runs" / (name if recipe == "current" else f"{name}_{recipe}")
     # A rerun of a variant replaces its earlier run (the benchmark owns its output folder).
     shutil.rmtree(run_dir, ignore_errors=True)
-    argv = _argv(variant, protocol, data, seed, epochs, steps_per_epoch, run_dir, extra)
+    argv = _argv(variant, protocol, data, seed, epochs, steps_per_epoch, run_dir, extra, recipe)
     length = f"step {probe:.2f} s" if probe is not None else f"--steps {steps}"
     print(f"[{name}] {length} -> {epochs} epochs x {steps_per_epoch} steps: "
           f"{shlex.join(['python', 'train.py', *argv])}", flush=True)
@@ -333,6 +357,10 @@ def parse_args(argv=None):
                         help="variant to run (repeatable; default: base)")
     parser.add_argument("--out", default="benchmark_results/learning", help="output folder")
     parser.add_argument("--full", action="store_true", help="the 512 px protocol (for a GPU)")
+    parser.add_argument("--recipe", choices=sorted(RECIPES), default="current",
+                        help="train.py's from-scratch recipe (current), or it with the original's full-circle "
+                             "in-plane turn and the rotation weighed 1 (full_circle: the figures measured before "
+                             "the fourth session of 2026-12-21)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the data, the weights and the order")
     parser.add_argument("--steps", type=int, default=None,
                         help="length of the learning-rate schedule in steps (whole epochs); default: what a probe "
@@ -356,12 +384,14 @@ def main(argv=None) -> int:
     report_path = out / "learning.json"
     report = json.loads(report_path.read_text()) if report_path.is_file() else {"variants": {}}
     for name in args.variant or ["base"]:
-        report["variants"][name] = dict(run_variant(name, protocol, args.seed, args.minutes, out, args.steps),
-                                        protocol=protocol, seed=args.seed, cpus=os.cpu_count())
+        key = name if args.recipe == "current" else f"{name}_{args.recipe}"
+        report["variants"][key] = dict(
+            run_variant(name, protocol, args.seed, args.minutes, out, args.steps, args.recipe),
+            recipe=args.recipe, protocol=protocol, seed=args.seed, cpus=os.cpu_count())
         write_atomically(report_path, json.dumps(report, indent=2))  # a kill keeps the earlier variants
         plot(report["variants"], out / "learning.png")
-        figures = report["variants"][name]
-        print(f"[{name}] held-out ADD(-S) {figures['ADD(-S)']} after {figures['steps']} steps "
+        figures = report["variants"][key]
+        print(f"[{key}] held-out ADD(-S) {figures['ADD(-S)']} after {figures['steps']} steps "
               f"({figures['minutes']} min); written {report_path}", flush=True)
     return 0
 

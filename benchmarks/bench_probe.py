@@ -26,7 +26,7 @@ import sys
 
 import numpy as np
 
-from benchmarks.run_diagnostics import add_run_options, check_run, load_run, write_results
+from benchmarks.run_diagnostics import add_run_options, check_run, head_inputs_model, load_run, write_results
 from eval.metrics import rotation_error
 
 
@@ -36,6 +36,12 @@ def nearest_rotations(matrices):
     # u diag(1, 1, det(u vt)) vt: a proper rotation, not a reflection.
     u[:, :, 2] *= np.linalg.det(u @ vt)[:, None]
     return u @ vt
+
+
+def mean_rotation(matrices):
+    """(3, 3): the rotation nearest to the mean of (P, 3, 3) rotation matrices; NaN for P = 0."""
+    matrices = np.asarray(matrices)
+    return nearest_rotations(matrices.mean(0))[0] if len(matrices) else np.full((3, 3), np.nan)
 
 
 def ridge_readout(train_x, train_y, test_x, ridge):
@@ -85,14 +91,11 @@ def _features(model, generator, image_size, num_rotation_parameters, chunk=16):
     mean over that object's positive anchors of its prediction there (the rotation mean: the nearest
     rotation to the mean matrix).
     """
-    import keras
     from scipy.spatial.transform import Rotation
 
     from efficientpose.rotations import rotation_matrix
 
-    node = model.get_layer("rotation_net")._inbound_nodes[0]
-    pyramid = node.input_tensors[0] if isinstance(node.input_tensors[0], (list, tuple)) else node.input_tensors
-    both = keras.Model(model.inputs, [*pyramid, model.get_layer("transformation").output])
+    both = head_inputs_model(model)
     vectors, rotations, heads = [], [], []
     for first in range(0, generator.size(), chunk):
         images, cameras, centres, positives = [], [], [], []
@@ -119,7 +122,7 @@ def _features(model, generator, image_size, num_rotation_parameters, chunk=16):
             vectors.append(np.concatenate(cells))
             predicted = np.asarray(rotation_matrix(transformation[n][positives[n], :num_rotation_parameters],
                                                    num_rotation_parameters))
-            heads.append(nearest_rotations(predicted.mean(0))[0] if len(predicted) else np.full((3, 3), np.nan))
+            heads.append(mean_rotation(predicted))
     return np.array(vectors), np.array(rotations), np.array(heads)
 
 

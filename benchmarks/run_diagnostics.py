@@ -1,4 +1,5 @@
-"""What the diagnostics of a training run share (``benchmark.py gradients`` and ``probe``).
+"""What the diagnostics of a training run share (``benchmark.py gradients``, ``probe`` and
+``headfit``).
 
 Each takes a train.py run folder, rebuilds its model at one of its checkpoints
 (or with fresh random weights) and its training arguments, and writes its
@@ -51,3 +52,13 @@ def write_results(results, path) -> None:
     if path is not None:
         write_atomically(path, json.dumps(results, indent=2))
         print(f"Written to {path}")
+
+
+def head_inputs_model(model):
+    """A Keras model of the same inputs whose outputs are the five BiFPN levels that the rotation head
+    reads, (B, H_l, W_l, C) for P3..P7, then the ``transformation`` output."""
+    import keras
+
+    node = model.get_layer("rotation_net")._inbound_nodes[0]
+    pyramid = node.input_tensors[0] if isinstance(node.input_tensors[0], (list, tuple)) else node.input_tensors
+    return keras.Model(model.inputs, [*pyramid, model.get_layer("transformation").output])

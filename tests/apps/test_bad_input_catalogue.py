@@ -180,6 +180,10 @@ CASES = [
      "benchmark.py", ["--weights", "empty is not a run folder", "config.json does not exist"]),
     ("benchmark: probe of a folder without a run", ["benchmark.py", "probe", "--weights", "{tmp}/empty"],
      "benchmark.py", ["--weights", "empty is not a run folder"]),
+    ("benchmark: headfit of a folder without a run", ["benchmark.py", "headfit", "--weights", "{tmp}/empty"],
+     "benchmark.py", ["--weights", "empty is not a run folder"]),
+    ("benchmark: headfit of no step", ["benchmark.py", "headfit", "--weights", "{tmp}/empty", "--steps", "0"],
+     "benchmark.py", ["--steps must be >= 1, got 0"]),
 ]
 
 

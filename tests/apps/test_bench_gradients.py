@@ -1,12 +1,12 @@
 """benchmark.py gradients: the pose loss split into its rotation and translation parts; one tiny run, which
-benchmark.py probe reads as well."""
+benchmark.py probe and headfit read as well."""
 
 import json
 
 import numpy as np
 import pytest
 
-from benchmarks import bench_probe
+from benchmarks import bench_headfit, bench_probe
 from benchmarks.bench_gradients import TERMS, main, pose_loss_parts
 from efficientpose.losses import TransformationLoss, transformation_target_layout
 from epose.core.geometry import cube_corners
@@ -75,3 +75,12 @@ def test_a_tiny_run_gives_each_term_its_gradient_on_the_shared_layers(tmp_path, 
     assert (probe["train_images"], probe["test_images"], probe["feature_size"]) == (5, 1, 5 * 64)
     assert all(0.0 <= value <= 180.0 for value in probe["rotation_error_deg"].values())
     assert "linear readout" in capsys.readouterr().out
+
+    # A fresh head on the run's frozen features, the training images augmented.
+    assert bench_headfit.main(["--weights", str(result.run_dir), "--at", "last", "--augment", "--steps", "3",
+                               "--batch", "2", "--every", "2", "--json", str(written)]) == 0
+    fit = json.loads(written.read_text())
+    assert (fit["train_images"], fit["test_images"], fit["augment"]) == (5, 1, True)
+    assert [row[0] for row in fit["curve"]] == [0, 2, 3]
+    assert all(0.0 <= value <= 180.0 for value in fit["rotation_error_deg"].values())
+    assert "a fresh rotation head" in capsys.readouterr().out

@@ -1,5 +1,6 @@
 """The learning benchmark's pieces that need no training: its plot, its figures, its options."""
 
+import itertools
 import math
 
 import cv2
@@ -74,12 +75,13 @@ def test_the_clean_scene_renders_the_bunny_alone(tmp_path):
         for key, value in vars(base).items() if key not in bench_learning.CLEAN_SCENE}
 
 
-def test_each_variant_is_a_train_py_command_on_its_dataset():
+def test_each_variant_is_a_train_py_command_on_its_dataset(tmp_path):
     from epose.apps.training import cli
 
-    for name, variant in bench_learning.VARIANTS.items():
-        argv = bench_learning._argv(variant, bench_learning.PROTOCOLS["cpu"], "/data/x", 0, 3, 10, "/runs/x")
-        args = cli.build_parser().parse_args(argv)  # every flag is one train.py knows
+    for (name, variant), recipe in itertools.product(bench_learning.VARIANTS.items(), bench_learning.RECIPES):
+        argv = bench_learning._argv(variant, bench_learning.PROTOCOLS["cpu"], tmp_path, 0, 3, 10, "/runs/x",
+                                    recipe=recipe)
+        args = cli.parse_args(argv)  # every flag is one train.py knows, in a combination it accepts
         assert args.epochs == 3 and args.steps == 10 and args.image_size == 256, name
         if variant.get("data") == "occlusion":
             assert args.dataset_type == "occlusion" and args.one_class and args.scale_subnet, name
@@ -91,6 +93,28 @@ def test_each_variant_is_a_train_py_command_on_its_dataset():
     no_symmetric = cli.build_parser().parse_args(bench_learning._argv(
         bench_learning.VARIANTS["no_symmetric"], bench_learning.PROTOCOLS["cpu"], "/d", 0, 1, 1, "/r"))
     assert 10 not in no_symmetric.object_ids and 11 not in no_symmetric.object_ids
+
+
+def test_the_recipes_differ_in_the_in_plane_turn_and_the_rotation_weight_only(tmp_path):
+    from epose.apps.training import cli
+
+    def parsed(name, recipe):
+        return vars(cli.parse_args(bench_learning._argv(bench_learning.VARIANTS[name], bench_learning.PROTOCOLS["cpu"],
+                                                        tmp_path, 0, 1, 1, "/r", recipe=recipe)))
+
+    current, full_circle = parsed("base", "current"), parsed("base", "full_circle")
+    assert (current["rotation_augmentation"], current["rotation_weight"]) == (30.0, 10.0)
+    assert (full_circle["rotation_augmentation"], full_circle["rotation_weight"]) == (None, 1.0)
+    assert {k for k in current if current[k] != full_circle[k]} == {"rotation_augmentation", "rotation_weight"}
+    # A variant's own value wins over the recipe's, and no flag is given twice.
+    argv = bench_learning._argv(bench_learning.VARIANTS["rotation_30"], bench_learning.PROTOCOLS["cpu"], "/d", 0, 1, 1,
+                                "/r")
+    assert argv.count("--rotation-augmentation") == 1
+    narrow = bench_learning.recipe_argv(bench_learning.VARIANTS["rotation_30"])
+    assert "--rotation-augmentation" not in narrow and "--rotation-weight" in narrow
+    # The joint loss has no rotation term to weigh; the original's optimisation takes none of the recipe.
+    assert "--rotation-weight" not in bench_learning.recipe_argv(bench_learning.VARIANTS["joint"])
+    assert bench_learning.recipe_argv(bench_learning.VARIANTS["original"]) == []
 
 
 def test_the_swapped_view_shares_the_images_and_adds_the_partners_model(tmp_path):

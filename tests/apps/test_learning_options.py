@@ -84,7 +84,12 @@ def test_the_built_in_data_trains_with_the_recipe_unless_an_option_is_given(tmp_
     # The subcommand's --object-id is not a top-level flag.
     assert recipe_flags(exclude=("image_size", "batch_size", "epochs")) == [
         "--lr", "0.001", "--lr-schedule", "cosine", "--no-freeze-bn", "--no-color-augmentation",
-        "--rotation", "6d", "--pose-loss", "disentangled"]
+        "--rotation", "6d", "--pose-loss", "disentangled", "--rotation-augmentation", "30.0", "--rotation-weight",
+        "10.0"]
+    # A given joint loss has no rotation term to weigh: the recipe leaves the weight at 1.
+    joint = cli.parse_args(["--pose-loss", "joint", "linemod"])
+    assert joint.rotation_weight == 1.0 and "rotation_weight" not in joint.recipe
+    assert joint.rotation_augmentation == 30.0
     assert with_folder.pose_loss == "joint"
     assert warmup_steps(50, 40) == 100 and warmup_steps(1, 2) == 1
 

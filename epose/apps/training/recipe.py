@@ -27,6 +27,13 @@ BUILT_IN_RECIPE = {
     # The rotation's point loss at the true translation, the translation apart: in the original's
     # joint loss the rotation gets no useful gradient while the translation is still far off.
     "pose_loss": "disentangled",
+    # The in-plane turn of the 6DoF augmentation within +-30 degrees, the roll range of the
+    # built-in data, instead of the original's full circle; and the rotation term of the pose
+    # loss weighed 10 times against the translation's, which otherwise takes most of the gradient
+    # on the layers the heads share. Each alone left the rotation at chance, both together
+    # learned it (docs/RESULTS.md).
+    "rotation_augmentation": 30.0,
+    "rotation_weight": 10.0,
     # The bunny, an asymmetric shape: the built-in object in the driller's slot (8),
     # a 2x2 lego brick, looks the same after a quarter turn about its studs, so its
     # pose is defined only up to that turn (it is scored with ADD-S).
@@ -34,6 +41,10 @@ BUILT_IN_RECIPE = {
 }
 # Options of the dataset subcommand (not of the top-level parser): left out of recipe_flags.
 SUBCOMMAND_OPTIONS = ("object_id",)
+# The recipe before the in-plane turn was narrowed and the rotation weighed (the full circle,
+# weight 1): the options it left at their defaults. ``benchmark.py learning --recipe
+# full_circle`` repeats the figures measured with it.
+FULL_CIRCLE_DEFAULTS = ("rotation_augmentation", "rotation_weight")
 # Share of all steps spent in the linear warm-up of the cosine schedule.
 WARMUP_FRACTION = 0.05
 
@@ -48,9 +59,20 @@ def given_options(parser, argv) -> set:
     return given
 
 
+# Recipe values that hold only beside another option's value: the rotation weight is a factor of
+# the disentangled loss's terms, which a given ``--pose-loss joint`` does not have.
+REQUIRES = {"rotation_weight": ("pose_loss", "disentangled")}
+
+
 def apply_recipe(args, given) -> dict:
-    """Sets the recipe's values on ``args`` for the options not in ``given``; returns what it set."""
+    """Sets the recipe's values on ``args`` for the options not in ``given``; returns what it set.
+
+    A value of ``REQUIRES`` is left out when the option it needs was given another value.
+    """
     applied = {name: value for name, value in BUILT_IN_RECIPE.items() if name not in given}
+    for name, (other, needed) in REQUIRES.items():
+        if name in applied and other not in applied and getattr(args, other) != needed:
+            del applied[name]
     for name, value in applied.items():
         setattr(args, name, value)
     return applied
