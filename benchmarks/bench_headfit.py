@@ -157,7 +157,8 @@ def fit_head(head, loss, given, train: FrozenSet, test: FrozenSet, num_rotation_
         steps, batch, every, seed: ints; lr: float (constant); clipnorm: float or None.
 
     Returns:
-        list of [step, training loss (mm), rotation error on train, on test (degrees)], step 0 first.
+        list of [step, mean training loss since the row before (mm; None at step 0), rotation error on
+        train, on test (degrees)], step 0 first.
     """
     import keras
     import tensorflow as tf
@@ -182,7 +183,7 @@ def fit_head(head, loss, given, train: FrozenSet, test: FrozenSet, num_rotation_
                 for split in (train, test)]
 
     rng = np.random.default_rng(seed)
-    curve, recent = [[0, float("nan"), *errors()]], []
+    curve, recent = [[0, None, *errors()]], []  # no training loss before the first step
     for index in range(1, steps + 1):
         levels, y_true = train.batch(rng.choice(len(train), size=min(batch, len(train)), replace=False))
         recent.append(float(step(levels, tf.constant(y_true))))
@@ -251,7 +252,7 @@ def main(argv=None):
           f"images, {results['steps']} steps of {results['batch']}, lr {results['lr']:g}")
     print(f"{'step':>6}{'loss (mm)':>12}{'train (deg)':>13}{'held out (deg)':>16}")
     for step, value, train, test in results["curve"]:
-        print(f"{step:>6}{value:>12.2f}{train:>13.1f}{test:>16.1f}")
+        print(f"{step:>6}{'' if value is None else f'{value:.2f}':>12}{train:>13.1f}{test:>16.1f}")
     print(f"the run's own head: {errors['run_head_train']:.1f} deg on the training images, "
           f"{errors['run_head_test']:.1f} held out")
     write_results(results, results.pop("json"))
