@@ -43,7 +43,8 @@ def _parser():
     parser.add_argument("--batch", type=int, default=8, help="images a step (8)")
     parser.add_argument("--lr", type=float, default=1e-3, help="Adam's constant learning rate (1e-3)")
     parser.add_argument("--every", type=int, default=250, help="score both splits every this many steps (250)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the head's weights, the batches and the augmentation")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed of the head's weights, the batches and the augmentation (0)")
     return parser
 
 

@@ -92,7 +92,7 @@ def _original_options(parser):
     parser.add_argument("--no-6dof-augmentation", action="store_true", help="no 6DoF augmentation")
     parser.add_argument("--rotation-augmentation", type=_angle_degrees, default=None, metavar="DEG",
                         help="6DoF augmentation turns each image in its plane by an angle drawn from "
-                             "[-DEG, DEG] degrees (default: the original's full circle)")
+                             "[-DEG, DEG] degrees (default: the original's full circle; 30 for the built-in data)")
     parser.add_argument("--phi", type=int, default=0, choices=range(7), help="scaling coefficient 0..6 (default 0)")
     parser.add_argument("--epochs", type=positive_int, default=ORIGINAL_EPOCHS, help="epochs (default 500)")
     parser.add_argument("--steps", type=positive_int, default=None,
@@ -144,7 +144,7 @@ def _epose_options(parser):
                              "point loss at the true translation plus the translation's own error")
     parser.add_argument("--rotation-weight", type=positive_float, default=1.0,
                         help="factor of the rotation term against the translation term of --pose-loss "
-                             "disentangled (default 1: a mm of either weighs the same)")
+                             "disentangled (default 1: a mm of either weighs the same; 10 for the built-in data)")
 
 
 def _run_options(parser):
