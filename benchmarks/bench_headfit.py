@@ -220,8 +220,12 @@ def run(argv=None) -> dict:
     train_args, model = load_run(args.weights, args.at)
     rotation_parameters = ROTATION_PARAMETERS[train_args.rotation]
     generators = create_generators(train_args, augment=args.augment)
-    train = collect(model, generators["train"], rotation_parameters, augment_seed=args.seed if args.augment else None)
-    test = collect(model, generators["validation"], rotation_parameters)
+    try:
+        train = collect(model, generators["train"], rotation_parameters,
+                        augment_seed=args.seed if args.augment else None)
+        test = collect(model, generators["validation"], rotation_parameters)
+    except ValueError as error:  # a dataset with several objects in every image, such as Occlusion
+        raise BadInput(f"--weights {args.weights}: {error}; headfit scores runs on one object an image") from None
     loss = build_losses(generators["train"].get_all_3d_model_points_array_for_loss(),
                         scale_subnet=train_args.scale_subnet, symmetric_loss=train_args.symmetric_loss,
                         volume_weight=train_args.volume_weight, num_rotation_parameters=rotation_parameters,
