@@ -25,7 +25,7 @@ import argparse
 import statistics
 import sys
 
-from benchmarks.run_diagnostics import add_run_options, check_run, load_run, write_results
+from benchmarks.run_diagnostics import add_run_options, check_run, load_run, run_losses, write_results
 
 HEADS = ("box_net", "class_net", "rotation_net", "translation_net", "scaling_net")
 TERMS = ("classification", "box", "rotation", "translation")
@@ -76,17 +76,14 @@ def run(argv=None) -> dict:
     import numpy as np
     import tensorflow as tf
 
-    from efficientpose.losses import build_losses, transformation_target_layout, transformation_width
+    from efficientpose.losses import transformation_target_layout, transformation_width
     from epose.apps.training.run import create_generators
     from epose.core.config import DEFAULT_LOSS_WEIGHTS, ROTATION_PARAMETERS
 
     train_args, model = load_run(args.weights, args.at)
     generator = create_generators(train_args)["train"]
     rotation_parameters = ROTATION_PARAMETERS[train_args.rotation]
-    losses = build_losses(generator.get_all_3d_model_points_array_for_loss(), scale_subnet=train_args.scale_subnet,
-                          symmetric_loss=train_args.symmetric_loss, volume_weight=train_args.volume_weight,
-                          num_rotation_parameters=rotation_parameters, pose_loss=train_args.pose_loss,
-                          rotation_weight=train_args.rotation_weight)
+    losses = run_losses(train_args, generator)
     weights = dict(DEFAULT_LOSS_WEIGHTS, transformation=train_args.transformation_weight)
     width = transformation_width(train_args.scale_subnet, rotation_parameters)
     translation = {"true": transformation_target_layout(train_args.scale_subnet)["translation"],

@@ -30,8 +30,9 @@ import sys
 
 import numpy as np
 
-from benchmarks.bench_probe import head_errors, mean_rotation
-from benchmarks.run_diagnostics import add_run_options, check_run, head_inputs_model, load_run, write_results
+from benchmarks.bench_probe import head_errors
+from benchmarks.run_diagnostics import (add_run_options, check_run, load_run, mean_rotation, run_losses,
+                                        single_object_images, write_results)
 
 
 def _parser():
@@ -80,53 +81,26 @@ class FrozenSet:
         return [level[indices].astype(np.float32) for level in self.levels], targets
 
 
-def mean_rotations(matrices_per_image):
-    """(N, 3, 3): the nearest rotation to the mean of each image's (P_n, 3, 3) matrices; NaN for P_n = 0."""
-    return np.array([mean_rotation(matrices) for matrices in matrices_per_image])
-
-
-def collect(model, generator, num_rotation_parameters, augment_seed=None, chunk=16) -> FrozenSet:
+def collect(model, generator, num_rotation_parameters, augment_seed=None) -> FrozenSet:
     """The head inputs and targets of every image of ``generator`` with exactly one object.
 
-    With ``augment_seed`` the generator's augmentation draws from a generator seeded by
-    (``augment_seed``, image index), so a run of this function is repeatable.
+    ``augment_seed``: as ``run_diagnostics.single_object_images`` takes it.
     """
-    import keras
-    from scipy.spatial.transform import Rotation
-
-    from efficientpose.rotations import rotation_matrix
-
-    features = head_inputs_model(model)
     levels, positives, rows, rotations, run_head = [[] for _ in range(5)], [], [], [], []
     anchors = width = None
-    for first in range(0, generator.size(), chunk):
-        images, cameras, kept = [], [], []
-        for index in range(first, min(first + chunk, generator.size())):
-            rng = None if augment_seed is None else np.random.default_rng((augment_seed, index))
-            inputs, targets, annotations = generator.compute_inputs_targets([index], debug=True, rng=rng)
-            if len(annotations[0]["bboxes"]) != 1:
-                continue
-            target = targets["transformation"][0]
-            anchors, width = target.shape
-            positive = np.flatnonzero(np.round(target[:, -1]) == 1)
-            images.append(inputs[0][0])
-            cameras.append(inputs[1][0])
-            kept.append(positive)
-            rows.append(target[positive].astype(np.float32))
-            rotations.append(Rotation.from_rotvec(annotations[0]["rotations"][0][:3]).as_matrix())
-        if not images:
-            continue
-        *pyramid, transformation = features.predict_on_batch([np.stack(images), np.stack(cameras)])
+    for pyramid, images in single_object_images(model, generator, num_rotation_parameters, augment_seed):
         for k, level in enumerate(pyramid):
-            levels[k].append(keras.ops.convert_to_numpy(level).astype(np.float16))
-        for n, positive in enumerate(kept):
-            predicted = transformation[n][positive, :num_rotation_parameters]
-            run_head.append(np.asarray(rotation_matrix(predicted, num_rotation_parameters)))
-        positives += kept
+            levels[k].append(np.asarray(level).astype(np.float16))
+        for image in images:
+            anchors, width = image["targets"].shape
+            positives.append(image["positive"])
+            rows.append(image["targets"][image["positive"]].astype(np.float32))
+            rotations.append(image["rotation"])
+            run_head.append(image["run_head"])
     if not positives:
         raise ValueError("no image of this split shows exactly one object, so there is nothing to fit the head on")
     return FrozenSet([np.concatenate(level) for level in levels], positives, rows, np.array(rotations),
-                     mean_rotations(run_head), anchors, width)
+                     np.array(run_head), anchors, width)
 
 
 def head_rotations(head, frozen: FrozenSet, num_rotation_parameters, chunk=16):
@@ -141,8 +115,9 @@ def head_rotations(head, frozen: FrozenSet, num_rotation_parameters, chunk=16):
         levels, _ = frozen.batch(indices)
         output = tf.concat(head(levels), axis=1).numpy()
         for n, index in enumerate(indices):
-            per_image.append(np.asarray(rotation_matrix(output[n][frozen.positives[index]], num_rotation_parameters)))
-    return mean_rotations(per_image)
+            per_image.append(mean_rotation(np.asarray(rotation_matrix(output[n][frozen.positives[index]],
+                                                                      num_rotation_parameters))))
+    return np.array(per_image)
 
 
 def fit_head(head, loss, given, train: FrozenSet, test: FrozenSet, num_rotation_parameters, steps, batch, lr,
@@ -212,7 +187,7 @@ def run(argv=None) -> dict:
     import keras
 
     from efficientpose.heads import Head
-    from efficientpose.losses import build_losses, transformation_target_layout
+    from efficientpose.losses import transformation_target_layout
     from efficientpose.model import ORIGINAL_CLIPNORM
     from epose.apps.training.run import create_generators
     from epose.core.config import ROTATION_PARAMETERS
@@ -226,10 +201,7 @@ def run(argv=None) -> dict:
         test = collect(model, generators["validation"], rotation_parameters)
     except ValueError as error:  # a dataset with several objects in every image, such as Occlusion
         raise BadInput(f"--weights {args.weights}: {error}; headfit scores runs on one object an image") from None
-    loss = build_losses(generators["train"].get_all_3d_model_points_array_for_loss(),
-                        scale_subnet=train_args.scale_subnet, symmetric_loss=train_args.symmetric_loss,
-                        volume_weight=train_args.volume_weight, num_rotation_parameters=rotation_parameters,
-                        pose_loss=train_args.pose_loss, rotation_weight=train_args.rotation_weight)["transformation"]
+    loss = run_losses(train_args, generators["train"])["transformation"]
 
     keras.utils.set_random_seed(args.seed)
     head = Head.from_config(model.get_layer("rotation_net").get_config())

@@ -37,7 +37,7 @@ import time
 import keras
 
 from epose.apps.training import train
-from epose.apps.training.recipe import BUILT_IN_RECIPE, FULL_CIRCLE_DEFAULTS, REQUIRES, recipe_flags, warmup_steps
+from epose.apps.training.recipe import BUILT_IN_RECIPE, FULL_CIRCLE_DEFAULTS, recipe_flags, warmup_steps
 from epose.apps.training.run import TRACE_FIRST_MIN_STEPS
 from epose.core.cli import check_output_file, check_output_folder
 from epose.core.files import write_atomically
@@ -241,25 +241,26 @@ def _dataset_argv(variant: dict, data) -> list:
     return ["linemod", str(data), "--object-id", str(OBJECT[1]), *variant.get("subcommand", [])]
 
 
+def run_name(name: str, recipe: str) -> str:
+    """The name of a variant's run and its figures in ``learning.json``: the variant's, with the recipe's
+    when it is not the current one."""
+    return name if recipe == "current" else f"{name}_{recipe}"
+
+
 def recipe_argv(variant: dict, recipe: str = "current") -> list:
-    """The ``recipe``'s flags for a variant: none with ``recipe=False``; otherwise all but the
-    protocol's, those the recipe leaves at their defaults and those the variant sets itself. A value
-    that holds only beside another option's (``REQUIRES``) is left out too when the variant gives
-    that option another value."""
+    """The ``recipe``'s flags for a variant: none with ``recipe=False``; otherwise the
+    ``recipe_values`` beside the options the variant sets itself, but for the protocol's and those
+    the recipe leaves at their defaults."""
     if not variant.get("recipe", True):
         return []
     flags = variant["flags"]
-
-    def own(name):
+    given = {}
+    for name in BUILT_IN_RECIPE:
         option = "--" + name.replace("_", "-")
-        if option not in flags:
-            return None
-        index = flags.index(option) + 1
-        return flags[index] if index < len(flags) else True
-
-    exclude = set(PROTOCOL_OPTIONS) | set(RECIPES[recipe]) | {name for name in BUILT_IN_RECIPE if own(name)}
-    exclude |= {name for name, (other, needed) in REQUIRES.items() if own(other) not in (None, needed)}
-    return recipe_flags(exclude=tuple(exclude))
+        if option in flags:
+            index = flags.index(option) + 1
+            given[name] = flags[index] if index < len(flags) and not flags[index].startswith("--") else True
+    return recipe_flags(exclude=PROTOCOL_OPTIONS + RECIPES[recipe], given=given)
 
 
 def _argv(variant, protocol, data, seed, epochs, steps, run_dir, extra=(), recipe="current"):
@@ -328,7 +329,7 @@ def run_variant(name, protocol, seed, minutes, out, steps=None, recipe="current"
     extra = []
     if "cosine" in recipe_argv(variant, recipe) + variant["flags"]:
         extra = ["--warmup-steps", str(warmup_steps(epochs, steps_per_epoch))]
-    run_dir = out / "runs" / (name if recipe == "current" else f"{name}_{recipe}")
+    run_dir = out / "runs" / run_name(name, recipe)
     # A rerun of a variant replaces its earlier run (the benchmark owns its output folder).
     shutil.rmtree(run_dir, ignore_errors=True)
     argv = _argv(variant, protocol, data, seed, epochs, steps_per_epoch, run_dir, extra, recipe)
@@ -384,7 +385,7 @@ def main(argv=None) -> int:
     report_path = out / "learning.json"
     report = json.loads(report_path.read_text()) if report_path.is_file() else {"variants": {}}
     for name in args.variant or ["base"]:
-        key = name if args.recipe == "current" else f"{name}_{args.recipe}"
+        key = run_name(name, args.recipe)
         report["variants"][key] = dict(
             run_variant(name, protocol, args.seed, args.minutes, out, args.steps, args.recipe),
             recipe=args.recipe, protocol=protocol, seed=args.seed, cpus=os.cpu_count())

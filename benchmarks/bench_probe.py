@@ -26,22 +26,9 @@ import sys
 
 import numpy as np
 
-from benchmarks.run_diagnostics import add_run_options, check_run, head_inputs_model, load_run, write_results
+from benchmarks.run_diagnostics import (add_run_options, check_run, load_run, mean_rotation, nearest_rotations,
+                                        single_object_images, write_results)
 from eval.metrics import rotation_error
-
-
-def nearest_rotations(matrices):
-    """(N, 3, 3) rotations nearest (Frobenius) to (N, 9) or (N, 3, 3) matrices."""
-    u, _, vt = np.linalg.svd(np.asarray(matrices, np.float64).reshape(-1, 3, 3))
-    # u diag(1, 1, det(u vt)) vt: a proper rotation, not a reflection.
-    u[:, :, 2] *= np.linalg.det(u @ vt)[:, None]
-    return u @ vt
-
-
-def mean_rotation(matrices):
-    """(3, 3): the rotation nearest to the mean of (P, 3, 3) rotation matrices; NaN for P = 0."""
-    matrices = np.asarray(matrices)
-    return nearest_rotations(matrices.mean(0))[0] if len(matrices) else np.full((3, 3), np.nan)
 
 
 def ridge_readout(train_x, train_y, test_x, ridge):
@@ -66,7 +53,7 @@ def readout_errors(train_x, train_r, test_x, test_r, ridge):
 
     ``train_r``, ``test_r``: (N, 3, 3) true rotations.
     """
-    train_y, constant = train_r.reshape(len(train_r), 9), nearest_rotations(train_r.mean(0))[0]
+    train_y, constant = train_r.reshape(len(train_r), 9), mean_rotation(train_r)
     return {
         "constant_test": float(np.mean(rotation_error(np.repeat(constant[None], len(test_r), 0), test_r))),
         "readout_test": float(np.mean(rotation_error(
@@ -83,46 +70,27 @@ def _parser():
     return parser
 
 
-def _features(model, generator, image_size, num_rotation_parameters, chunk=16):
-    """Per image with an object: (features (N, levels x width), true rotations (N, 3, 3), the head's rotations
+def _features(model, generator, image_size, num_rotation_parameters):
+    """Per image with one object: (features (N, levels x width), true rotations (N, 3, 3), the head's rotations
     (N, 3, 3)).
 
-    The features are read at the pyramid cell of the first object's box centre; the head's rotation is the
-    mean over that object's positive anchors of its prediction there (the rotation mean: the nearest
+    The features are read at the pyramid cell of the object's box centre; the head's rotation is the
+    mean over the object's positive anchors of its prediction there (the rotation mean: the nearest
     rotation to the mean matrix).
     """
-    from scipy.spatial.transform import Rotation
-
-    from efficientpose.rotations import rotation_matrix
-
-    both = head_inputs_model(model)
     vectors, rotations, heads = [], [], []
-    for first in range(0, generator.size(), chunk):
-        images, cameras, centres, positives = [], [], [], []
-        for index in range(first, min(first + chunk, generator.size())):
-            inputs, targets, annotations = generator.compute_inputs_targets([index], debug=True)
-            # One object an image: the positive anchors of the image are the first object's.
-            if len(annotations[0]["bboxes"]) != 1:
-                continue
-            x0, y0, x1, y1 = annotations[0]["bboxes"][0]
-            centres.append(((x0 + x1) / 2.0, (y0 + y1) / 2.0))
-            images.append(inputs[0][0])
-            cameras.append(inputs[1][0])
-            positives.append(targets["transformation"][0][:, -1] == 1)
-            rotations.append(Rotation.from_rotvec(annotations[0]["rotations"][0][:3]).as_matrix())
-        if not images:
-            continue
-        *levels, transformation = both.predict_on_batch([np.stack(images), np.stack(cameras)])
-        for n, (cx, cy) in enumerate(centres):
+    for levels, images in single_object_images(model, generator, num_rotation_parameters):
+        for n, image in enumerate(images):
+            x0, y0, x1, y1 = image["box"]
+            cx, cy = (x0 + x1) / 2.0, (y0 + y1) / 2.0
             cells = []
             for level in levels:
                 stride = image_size / level.shape[1]
                 row, column = min(int(cy // stride), level.shape[1] - 1), min(int(cx // stride), level.shape[2] - 1)
                 cells.append(level[n, row, column])
             vectors.append(np.concatenate(cells))
-            predicted = np.asarray(rotation_matrix(transformation[n][positives[n], :num_rotation_parameters],
-                                                   num_rotation_parameters))
-            heads.append(mean_rotation(predicted))
+            rotations.append(image["rotation"])
+            heads.append(image["run_head"])
     return np.array(vectors), np.array(rotations), np.array(heads)
 
 
@@ -132,7 +100,7 @@ def head_errors(head, truth):
     without a positive anchor (NaN) are left out."""
     kept = np.isfinite(head).all(axis=(1, 2))
     head, truth = head[kept], truth[kept]
-    mean = np.repeat(nearest_rotations(head.mean(0)), len(head), 0)
+    mean = np.repeat(mean_rotation(head)[None], len(head), 0)
     return float(np.mean(rotation_error(head, truth))), float(np.mean(rotation_error(head, mean)))
 
 

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
+
 AT = ("best", "last", "init")
 
 
@@ -62,3 +64,68 @@ def head_inputs_model(model):
     node = model.get_layer("rotation_net")._inbound_nodes[0]
     pyramid = node.input_tensors[0] if isinstance(node.input_tensors[0], (list, tuple)) else node.input_tensors
     return keras.Model(model.inputs, [*pyramid, model.get_layer("transformation").output])
+
+
+def nearest_rotations(matrices):
+    """(N, 3, 3) rotations nearest (Frobenius) to (N, 9) or (N, 3, 3) matrices."""
+    u, _, vt = np.linalg.svd(np.asarray(matrices, np.float64).reshape(-1, 3, 3))
+    # u diag(1, 1, det(u vt)) vt: a proper rotation, not a reflection.
+    u[:, :, 2] *= np.linalg.det(u @ vt)[:, None]
+    return u @ vt
+
+
+def mean_rotation(matrices):
+    """(3, 3): the rotation nearest to the mean of (P, 3, 3) rotation matrices; NaN for P = 0."""
+    matrices = np.asarray(matrices)
+    return nearest_rotations(matrices.mean(0))[0] if len(matrices) else np.full((3, 3), np.nan)
+
+
+def run_losses(train_args, generator):
+    """The run's losses (``build_losses``: by output name), as ``train.py`` compiled them from
+    ``train_args``, on the generator's loss points."""
+    from efficientpose.losses import build_losses
+    from epose.core.config import ROTATION_PARAMETERS
+
+    return build_losses(generator.get_all_3d_model_points_array_for_loss(), scale_subnet=train_args.scale_subnet,
+                        symmetric_loss=train_args.symmetric_loss, volume_weight=train_args.volume_weight,
+                        num_rotation_parameters=ROTATION_PARAMETERS[train_args.rotation],
+                        pose_loss=train_args.pose_loss, rotation_weight=train_args.rotation_weight)
+
+
+def single_object_images(model, generator, num_rotation_parameters, augment_seed=None, chunk=16):
+    """The images of ``generator`` that show exactly one object, passed through ``model`` in chunks.
+
+    Yields, per chunk, ``(levels, images)``: the five BiFPN levels the rotation head reads (arrays
+    (n, H_l, W_l, C), P3..P7), and per image a dict with ``box`` (x0, y0, x1, y1, network-input
+    pixels), ``rotation`` (3, 3, the true one), ``positive`` (int array: its positive anchors),
+    ``targets`` (A, T + 3, its transformation targets) and ``run_head`` (3, 3: the model's own
+    rotation averaged over the positive anchors, NaN without one).
+
+    With ``augment_seed`` the generator's augmentation draws from a generator seeded by
+    (``augment_seed``, image index), so that a rerun sees the same images.
+    """
+    from scipy.spatial.transform import Rotation
+
+    from efficientpose.rotations import rotation_matrix
+
+    both = head_inputs_model(model)
+    for first in range(0, generator.size(), chunk):
+        inputs_of, images = [], []
+        for index in range(first, min(first + chunk, generator.size())):
+            rng = None if augment_seed is None else np.random.default_rng((augment_seed, index))
+            inputs, targets, annotations = generator.compute_inputs_targets([index], debug=True, rng=rng)
+            if len(annotations[0]["bboxes"]) != 1:
+                continue
+            target = targets["transformation"][0]
+            inputs_of.append(inputs)
+            images.append({"box": annotations[0]["bboxes"][0], "targets": target,
+                           "positive": np.flatnonzero(np.round(target[:, -1]) == 1),
+                           "rotation": Rotation.from_rotvec(annotations[0]["rotations"][0][:3]).as_matrix()})
+        if not images:
+            continue
+        *levels, transformation = both.predict_on_batch([np.stack([inputs[0][0] for inputs in inputs_of]),
+                                                         np.stack([inputs[1][0] for inputs in inputs_of])])
+        for n, image in enumerate(images):
+            predicted = transformation[n][image["positive"], :num_rotation_parameters]
+            image["run_head"] = mean_rotation(np.asarray(rotation_matrix(predicted, num_rotation_parameters)))
+        yield levels, images

@@ -64,15 +64,22 @@ def given_options(parser, argv) -> set:
 REQUIRES = {"rotation_weight": ("pose_loss", "disentangled")}
 
 
-def apply_recipe(args, given) -> dict:
-    """Sets the recipe's values on ``args`` for the options not in ``given``; returns what it set.
+def recipe_values(given) -> dict:
+    """The recipe's values of the options not in ``given`` ({destination: the value given}).
 
     A value of ``REQUIRES`` is left out when the option it needs was given another value.
     """
-    applied = {name: value for name, value in BUILT_IN_RECIPE.items() if name not in given}
+    values = {name: value for name, value in BUILT_IN_RECIPE.items() if name not in given}
     for name, (other, needed) in REQUIRES.items():
-        if name in applied and other not in applied and getattr(args, other) != needed:
-            del applied[name]
+        if other in given and given[other] != needed:
+            values.pop(name, None)
+    return values
+
+
+def apply_recipe(args, given) -> dict:
+    """Sets the recipe's values (``recipe_values``) on ``args`` for the options not in ``given``
+    (destinations); returns what it set."""
+    applied = recipe_values({name: getattr(args, name, None) for name in given})
     for name, value in applied.items():
         setattr(args, name, value)
     return applied
@@ -83,11 +90,12 @@ def warmup_steps(epochs, steps) -> int:
     return max(1, int(WARMUP_FRACTION * epochs * steps))
 
 
-def recipe_flags(exclude=("epochs",)) -> list:
+def recipe_flags(exclude=("epochs",), given=None) -> list:
     """The recipe as ``train.py`` flags before the dataset subcommand, without the options in
-    ``exclude`` (and the warm-up, which depends on the run's length)."""
+    ``exclude`` (and the warm-up, which depends on the run's length); with ``given``
+    ({destination: value}), the ``recipe_values`` beside those options instead of the whole recipe."""
     flags = []
-    for name, value in BUILT_IN_RECIPE.items():
+    for name, value in recipe_values(given or {}).items():
         option = "--" + name.replace("_", "-")
         if name in exclude or name in SUBCOMMAND_OPTIONS:
             continue
