@@ -12,11 +12,11 @@ Written to ``--out``: ``learning.json`` (held-out figures per variant, the
 curve, the exact ``train.py`` command) and ``learning.png`` (the curves).
 
     python benchmark.py learning [--minutes 30] [--steps N] [--variant base ...] [--recipe current|full_circle]
-        [--out DIR] [--full]
+        [--images N] [--out DIR] [--full]
 
 The CPU protocol trains at 256 px, batch 4, on 800 training images (200
 held out); ``--full`` is the 512 px protocol for a GPU (1600 / 400 images,
-batch 8).
+batch 8). ``--images N`` renders N images instead, the held-out ones as many.
 """
 
 from __future__ import annotations
@@ -47,6 +47,9 @@ PROTOCOLS = {
     "cpu": dict(image_size=256, batch_size=4, num_images=1000, occlusion_images=400),
     "full": dict(image_size=512, batch_size=8, num_images=2000, occlusion_images=1000),
 }
+# The synthetic writer's default share of training images; a protocol's held-out images are the
+# rest of its num_images, and stay as many when --images renders more.
+TRAIN_FRACTION = 0.8
 OBJECT = ("bunny", 6)
 # The memorize variant's training images (the first of the base variant's) and its test split.
 MEMORIZE_IMAGES = 16
@@ -88,6 +91,10 @@ VARIANTS = {
     # The current recipe turns them within +-30 degrees too; a change with --recipe full_circle only.
     "rotation_30": dict(flags=["--loss-points", "mesh", "--rotation-augmentation", "30"], paper=None,
                         what="the recipe, the 6DoF augmentation's in-plane turn within +-30 degrees"),
+    # A head shared by the pyramid levels sees an object at one level as a twice as large one at the
+    # next: the depth as a log-factor of each anchor's own depth, as the box deltas are anchor-relative.
+    "anchor_depth": dict(flags=["--loss-points", "mesh", "--depth", "anchor"], paper=None,
+                         what="the recipe, the translation head's depth a log-factor of its anchor's depth"),
     "no_6dof": dict(flags=["--loss-points", "mesh", "--no-6dof-augmentation"], paper=None,
                     what="the recipe without 6DoF augmentation"),
     "cube": dict(flags=["--loss-points", "cube"], paper=0.91,
@@ -140,7 +147,8 @@ def dataset(out: pathlib.Path, protocol: dict, seed: int, kind: str = "linemod")
         clean = kind == "clean"
         params = synthetic.SceneParams(**CLEAN_SCENE) if clean else synthetic.SceneParams()
         spec = synthetic.DatasetSpec(scene="linemod", objects=synthetic.select_objects([OBJECT[0]]),
-                                     num_images=protocol["num_images"], seed=seed, params=params)
+                                     num_images=protocol["num_images"], seed=seed, params=params,
+                                     train_fraction=protocol.get("train_fraction", TRAIN_FRACTION))
         path = out / "data" / f"linemod_{OBJECT[0]}{'_clean' if clean else ''}_{protocol['num_images']}_seed{seed}"
     if synthetic.read_info(path) != spec.describe():
         synthetic.generate_dataset(path, spec, overwrite=path.exists())
@@ -351,6 +359,18 @@ def plot(results: dict, path: pathlib.Path) -> None:
                          title=f"Learning from scratch on the synthetic {OBJECT[0]}")
 
 
+def held_out_images(protocol) -> int:
+    """The held-out images of a protocol's bunny data: the share of its num_images not trained on."""
+    return round((1 - TRAIN_FRACTION) * protocol["num_images"])
+
+
+def with_images(protocol, images):
+    """``protocol`` rendering ``images`` bunny images, as many held out as before (None: unchanged)."""
+    if images is None or images == protocol["num_images"]:
+        return protocol
+    return dict(protocol, num_images=images, train_fraction=1 - held_out_images(protocol) / images)
+
+
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(prog="python benchmark.py learning", description=__doc__.split("\n\n")[0])
     parser.add_argument("--minutes", type=float, default=30.0, help="training budget per variant (default 30)")
@@ -362,6 +382,9 @@ def parse_args(argv=None):
                         help="train.py's from-scratch recipe (current), or it with the original's full-circle "
                              "in-plane turn and the rotation weighed 1 (full_circle: the figures measured before "
                              "the fourth session of 2026-12-21)")
+    parser.add_argument("--images", type=int, default=None, metavar="N",
+                        help="images of the bunny to render (default 1000, 2000 with --full); the held-out "
+                             "images stay as many (200, 400 with --full), the others train")
     parser.add_argument("--seed", type=int, default=0, help="seed of the data, the weights and the order")
     parser.add_argument("--steps", type=int, default=None,
                         help="length of the learning-rate schedule in steps (whole epochs); default: what a probe "
@@ -371,6 +394,9 @@ def parse_args(argv=None):
         parser.error(f"--minutes must be > 0, got {args.minutes}")
     if args.steps is not None and args.steps < 1:
         parser.error(f"--steps must be >= 1, got {args.steps}")
+    held_out = held_out_images(PROTOCOLS["full" if args.full else "cpu"])
+    if args.images is not None and args.images <= held_out:
+        parser.error(f"--images must be more than the {held_out} held-out images, got {args.images}")
     # Checked first: a run takes half an hour, and a folder found bad after it would lose its figures.
     check_output_folder(args.out, "--out")
     check_output_file(os.path.join(args.out, "learning.json"), "--out", "learning.json")
@@ -381,7 +407,8 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    protocol = dict(PROTOCOLS["full" if args.full else "cpu"], name="full" if args.full else "cpu")
+    protocol = dict(with_images(PROTOCOLS["full" if args.full else "cpu"], args.images),
+                    name="full" if args.full else "cpu")
     report_path = out / "learning.json"
     report = json.loads(report_path.read_text()) if report_path.is_file() else {"variants": {}}
     for name in args.variant or ["base"]:

@@ -14,7 +14,10 @@ over the object's positive anchors, is scored on the same images, with its
 spread (the mean angle of its rotations from their own mean: 0 for a head
 that gives every image one rotation). A readout well below the head's error
 says that the information is in the features and that the head does not use
-it.
+it. The translation head's prediction, averaged over the same anchors, is
+scored per camera axis (mm): its error across the image (x, y), in depth (z),
+the depth's mean bias, and the slope of the predicted on the true depth (1:
+it follows the depth; 0: one depth for every image).
 
     python benchmark.py probe --weights RUN [--at best|last|init] [--ridge 10] [--json probe.json]
 """
@@ -72,13 +75,13 @@ def _parser():
 
 def _features(model, generator, image_size, num_rotation_parameters):
     """Per image with one object: (features (N, levels x width), true rotations (N, 3, 3), the head's rotations
-    (N, 3, 3)).
+    (N, 3, 3), translations (N, 2, 3): the true one and the head's, dataset units).
 
     The features are read at the pyramid cell of the object's box centre; the head's rotation is the
     mean over the object's positive anchors of its prediction there (the rotation mean: the nearest
     rotation to the mean matrix).
     """
-    vectors, rotations, heads = [], [], []
+    vectors, rotations, heads, translations = [], [], [], []
     for levels, images in single_object_images(model, generator, num_rotation_parameters):
         for n, image in enumerate(images):
             x0, y0, x1, y1 = image["box"]
@@ -91,7 +94,8 @@ def _features(model, generator, image_size, num_rotation_parameters):
             vectors.append(np.concatenate(cells))
             rotations.append(image["rotation"])
             heads.append(image["run_head"])
-    return np.array(vectors), np.array(rotations), np.array(heads)
+            translations.append((image["translation"], image["run_translation"]))
+    return np.array(vectors), np.array(rotations), np.array(heads), np.array(translations).reshape(-1, 2, 3)
 
 
 def head_errors(head, truth):
@@ -122,7 +126,7 @@ def run(argv=None) -> dict:
     train_args, model = load_run(args.weights, args.at)
     # The images as they are: each is read by its index, so the training split's shuffling does not matter.
     generators = create_generators(train_args, augment=False)
-    (train_x, train_r, train_head), (test_x, test_r, test_head) = (
+    (train_x, train_r, train_head, train_t), (test_x, test_r, test_head, test_t) = (
         _features(model, generators[split], train_args.image_size, ROTATION_PARAMETERS[train_args.rotation])
         for split in ("train", "validation"))
     figures = readout_errors(train_x, train_r, test_x, test_r, args.ridge)
@@ -130,7 +134,25 @@ def run(argv=None) -> dict:
     figures["head_train"], figures["head_spread_train"] = head_errors(train_head, train_r)
     return {"weights": str(args.weights), "at": args.at, "ridge": args.ridge, "train_images": len(train_x),
             "test_images": len(test_x), "feature_size": int(train_x.shape[1]),
-            "rotation_error_deg": figures, "json": args.json}
+            "rotation_error_deg": figures,
+            "translation_error": {"test": translation_errors(test_t[:, 0], test_t[:, 1]),
+                                  "train": translation_errors(train_t[:, 0], train_t[:, 1])},
+            "json": args.json}
+
+
+def translation_errors(truth, head):
+    """The head's translation error against ``truth`` ((N, 3) each, camera frame, dataset units), images
+    without a positive anchor (NaN) left out: the mean absolute error per axis (``x``, ``y``, ``z``), the
+    mean distance, the depth's mean bias (``z_bias``: predicted - true) and ``depth_slope``, the
+    least-squares slope of the predicted on the true depth (1: it follows the depth, 0: a constant)."""
+    kept = np.isfinite(head).all(axis=1)
+    truth, head = np.asarray(truth, np.float64)[kept], np.asarray(head, np.float64)[kept]
+    error = head - truth
+    spread = np.var(truth[:, 2])
+    slope = float(np.cov(head[:, 2], truth[:, 2], bias=True)[0, 1] / spread) if spread > 0 else float("nan")
+    x, y, z = np.abs(error).mean(axis=0)
+    return {"x": float(x), "y": float(y), "z": float(z), "distance": float(np.linalg.norm(error, axis=1).mean()),
+            "z_bias": float(error[:, 2].mean()), "depth_slope": slope}
 
 
 def main(argv=None):
@@ -143,6 +165,10 @@ def main(argv=None):
           f"{errors['readout_test']:.1f} held out, {errors['readout_train']:.1f} on the training images; "
           f"the rotation head {errors['head_test']:.1f} held out, {errors['head_train']:.1f} on the training images "
           f"(its rotations {errors['head_spread_test']:.1f} deg from their mean)")
+    for split, name in (("test", "held out"), ("train", "on the training images")):
+        t = results["translation_error"][split]
+        print(f"translation error {name} (dataset units): x {t['x']:.1f}, y {t['y']:.1f}, z {t['z']:.1f}, "
+              f"distance {t['distance']:.1f}; depth bias {t['z_bias']:+.1f}, depth slope {t['depth_slope']:.2f}")
     write_results(results, results.pop("json"))
     return 0
 

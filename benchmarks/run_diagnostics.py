@@ -97,9 +97,10 @@ def single_object_images(model, generator, num_rotation_parameters, augment_seed
 
     Yields, per chunk, ``(levels, images)``: the five BiFPN levels the rotation head reads (arrays
     (n, H_l, W_l, C), P3..P7), and per image a dict with ``box`` (x0, y0, x1, y1, network-input
-    pixels), ``rotation`` (3, 3, the true one), ``positive`` (int array: its positive anchors),
-    ``targets`` (A, T + 3, its transformation targets) and ``run_head`` (3, 3: the model's own
-    rotation averaged over the positive anchors, NaN without one).
+    pixels), ``rotation`` (3, 3, the true one), ``translation`` (3, the true one, dataset units),
+    ``positive`` (int array: its positive anchors), ``targets`` (A, T + 3, its transformation
+    targets), ``run_head`` (3, 3: the model's own rotation averaged over the positive anchors, NaN
+    without one) and ``run_translation`` (3: the model's translation averaged over them, NaN without one).
 
     With ``augment_seed`` the generator's augmentation draws from a generator seeded by
     (``augment_seed``, image index), so that a rerun sees the same images.
@@ -119,6 +120,7 @@ def single_object_images(model, generator, num_rotation_parameters, augment_seed
             target = targets["transformation"][0]
             inputs_of.append(inputs)
             images.append({"box": annotations[0]["bboxes"][0], "targets": target,
+                           "translation": np.asarray(annotations[0]["translations"][0], np.float64),
                            "positive": np.flatnonzero(np.round(target[:, -1]) == 1),
                            "rotation": Rotation.from_rotvec(annotations[0]["rotations"][0][:3]).as_matrix()})
         if not images:
@@ -128,4 +130,7 @@ def single_object_images(model, generator, num_rotation_parameters, augment_seed
         for n, image in enumerate(images):
             predicted = transformation[n][image["positive"], :num_rotation_parameters]
             image["run_head"] = mean_rotation(np.asarray(rotation_matrix(predicted, num_rotation_parameters)))
+            # The translation is the output's last three columns, after the rotation [and the scale].
+            translations = transformation[n][image["positive"], -3:]
+            image["run_translation"] = translations.mean(axis=0) if len(translations) else np.full(3, np.nan)
         yield levels, images

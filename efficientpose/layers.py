@@ -169,6 +169,51 @@ class RegressTranslation(_AnchorLayer):
 
 
 @keras.saving.register_keras_serializable(package=_PACKAGE)
+class AnchorDepth(_AnchorLayer):
+    """The depth of the translation head's ``depth_form="anchor"``: a log-factor of each anchor's depth.
+
+    ``tz = exp(raw_z) * depth_reference * fx * image_scale / (side * translation_scale_norm)``: the
+    depth at which an object of size ``depth_reference`` looks as large as the anchor (side
+    ``sqrt(w * h)``, network-input pixels), times ``exp(raw_z)``. A head shared by the pyramid levels
+    sees an object at one level as it sees a twice as large one at the next; a raw depth would have
+    to differ between them, this factor does not (the box deltas are anchor-relative for the same
+    reason). ``tz`` is in the units that ``CalculateTxTy`` multiplies by ``translation_scale_norm``.
+
+    Args:
+        image_size: int. Side of the network input, pixels.
+        depth_reference: float. An object size in dataset units (mm for Linemod): the depth at
+            ``raw_z = 0`` is that of an object this large filling the anchor.
+        anchor_params: AnchorParameters (or its dict) or None for the defaults.
+    Inputs: [raw translation (B, A, 3) = (dx, dy, raw_z),
+             camera (B, 6) = [fx, fy, cx, cy, translation_scale_norm, image_scale]].
+    Output: (B, A, 3) = (dx, dy, tz).
+    """
+
+    # exp() of a larger value overflows float32 within a few steps of a diverging run.
+    MAX_LOG_FACTOR = 20.0
+
+    def __init__(self, image_size, depth_reference, anchor_params=None, **kwargs):
+        super().__init__(image_size, anchor_params, **kwargs)
+        self.depth_reference = float(depth_reference)
+        boxes = self._anchors[0]
+        self._sides = ((boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])) ** 0.5
+
+    def call(self, inputs):
+        raw, camera = inputs
+        sides = ops.convert_to_tensor(self._sides, dtype=raw.dtype)
+        fx, tz_scale, image_scale = camera[:, 0:1], camera[:, 4:5], camera[:, 5:6]
+        factor = ops.exp(ops.clip(raw[..., 2], -self.MAX_LOG_FACTOR, self.MAX_LOG_FACTOR))
+        tz = factor * self.depth_reference * fx * image_scale / (sides * tz_scale)
+        return ops.stack([raw[..., 0], raw[..., 1], tz], axis=-1)
+
+    def compute_output_shape(self, input_shape):
+        return input_shape[0]
+
+    def get_config(self):
+        return {**super().get_config(), "depth_reference": self.depth_reference}
+
+
+@keras.saving.register_keras_serializable(package=_PACKAGE)
 class CalculateTxTy(keras.layers.Layer):
     """Back-projects the 2D centre and depth into a camera-frame translation.
 

@@ -19,6 +19,7 @@ from efficientpose.backbone import efficientnet_features
 from efficientpose.bifpn import build_bifpn
 from efficientpose.heads import Head
 from efficientpose.layers import (
+    AnchorDepth,
     CalculateTxTy,
     ClipBoxes,
     FilterDetections,
@@ -93,7 +94,11 @@ def _training_graph(cfg: ModelConfig):
     concat = {name: layers.Concatenate(axis=1, name=output, **_FLOAT32)(heads[name](pyramid))
               for name, output in (("class", "classification"), ("box", "regression"), ("rotation", "rotation"),
                                    ("translation", "translation_raw_outputs"))}
-    xy_tz = RegressTranslation(size, name="translation_regression", **_FLOAT32)(concat["translation"])
+    raw_translation = concat["translation"]
+    if cfg.depth_form == "anchor":
+        raw_translation = AnchorDepth(size, cfg.depth_reference, name="translation_depth", **_FLOAT32)(
+            [raw_translation, camera])
+    xy_tz = RegressTranslation(size, name="translation_regression", **_FLOAT32)(raw_translation)
     translation = CalculateTxTy(name="translation", **_FLOAT32)([xy_tz, camera])
     pose = [concat["rotation"]]
     if cfg.scale_subnet:

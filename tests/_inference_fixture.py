@@ -7,12 +7,13 @@ NUM_CLASSES = 2
 FX, FY, CX, CY = 572.4114, 573.57043, 325.2611, 242.04899
 
 
-def tiny_model(score_threshold=0.3, seed=0):
-    """EfficientPose at input 128 whose class-net biases are randomised, so scores spread over (0, 1)."""
+def tiny_model(score_threshold=0.3, seed=0, **overrides):
+    """EfficientPose at input 128 whose class-net biases are randomised, so scores spread over (0, 1);
+    ``overrides``: further ``ModelConfig`` fields."""
     import efficientpose as ep
 
     model = ep.build_efficientpose(0, NUM_CLASSES, scale_subnet=True, input_size=SIZE,
-                                   score_threshold=score_threshold)
+                                   score_threshold=score_threshold, **overrides)
     rng = np.random.default_rng(seed)
     head = model.training.get_layer("class_net")
     for layer in head.predict:

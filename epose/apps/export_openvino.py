@@ -35,12 +35,13 @@ INFERENCE_PRECISION = {"f32": "f32", "bf16": "bf16", "int8": "f32"}
 
 _GENERIC_NAME = re.compile(r"^(Group)?Convolution_\d+$")
 # Node-name patterns that int8 always leaves in float: the layers that compute with the camera
-# input (fx, fy, cx, cy, the depth norm, the image scale) and the box arithmetic. Elementwise
+# input (fx, fy, cx, cy, the depth norm, the image scale; with ``--depth anchor`` also the depth
+# itself, "translation_depth") and the box arithmetic. Elementwise
 # operations that int8 does not make faster, and whose ranges (products up to about 1e5 in the
 # translation) leave 8-bit steps of hundreds of millimetres. The anchor offsets of the
 # translation ("translation_regression", within +-320 px) stay quantized: left in float with a
 # static batch, OpenVINO's CPU plugin broadcasts their sum to (B, A, A) and the model does not compile.
-FLOAT_LAYERS = (r".*/translation/.*", r".*/boxes/.*")
+FLOAT_LAYERS = (r".*/translation/.*", r".*/translation_depth/.*", r".*/boxes/.*")
 
 
 def openvino_module():

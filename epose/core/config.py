@@ -41,6 +41,9 @@ NORMS = ("group", "batch")
 SCALE_ACTIVATIONS = ("linear", "exp_offset")
 # Rotation head widths by form name: the original's axis-angle / pi, the continuous 6D form.
 ROTATION_PARAMETERS = {"axis_angle": 3, "6d": 6}
+# Forms of the translation head's depth: the original's raw value times translation_scale_norm,
+# or a log-factor of each anchor's own depth (``efficientpose.layers.AnchorDepth``).
+DEPTH_FORMS = ("raw", "anchor")
 
 # The original's training defaults. They live here, free of TensorFlow, so that a
 # command line is checked (and refused) before TensorFlow is imported.
@@ -78,6 +81,12 @@ class ModelConfig:
             / pi, the original's) or 6 (the continuous 6D form, two matrix
             columns; ``efficientpose.rotations``). Prediction outputs are
             axis-angle / pi in both cases.
+        depth_form: str. The translation head's depth: ``"raw"`` (the
+            original's: the head's value times ``translation_scale_norm``) or
+            ``"anchor"`` (the head's value is the log of a factor of the depth
+            at which an object of ``depth_reference`` fills its anchor).
+        depth_reference: float. With ``depth_form="anchor"``: an object size
+            in dataset units (mm for Linemod), best that of the dataset's objects.
         score_threshold: float. Minimum class score kept by the prediction model.
         max_detections: int. Detections per image after NMS (padded with -1).
         nms_threshold: float. IoU above which NMS suppresses a box.
@@ -98,6 +107,8 @@ class ModelConfig:
     scale_offset: float = 0.2
     scale_head_activation: str = "relu"
     num_rotation_parameters: int = 3
+    depth_form: str = "raw"
+    depth_reference: float = 150.0
     score_threshold: float = 0.5
     max_detections: int = 100
     nms_threshold: float = 0.5
@@ -127,6 +138,11 @@ class ModelConfig:
                 f"num_rotation_parameters must be 3 (axis-angle) or 6 (the 6D form), "
                 f"got {self.num_rotation_parameters!r}."
             )
+        if self.depth_form not in DEPTH_FORMS:
+            raise ValueError(f"depth_form must be one of {DEPTH_FORMS}, got {self.depth_form!r}.")
+        if not self.depth_reference > 0:
+            raise ValueError(f"depth_reference must be > 0 (an object size in dataset units), "
+                             f"got {self.depth_reference!r}.")
         if not 0.0 <= self.score_threshold <= 1.0:
             raise ValueError(f"score_threshold must be in [0, 1], got {self.score_threshold!r}.")
         if not isinstance(self.max_detections, int) or self.max_detections < 1:

@@ -74,6 +74,8 @@ def test_a_tiny_run_gives_each_term_its_gradient_on_the_shared_layers(tmp_path, 
     probe = json.loads(written.read_text())
     assert (probe["train_images"], probe["test_images"], probe["feature_size"]) == (5, 1, 5 * 64)
     assert all(0.0 <= value <= 180.0 for value in probe["rotation_error_deg"].values())
+    assert set(probe["translation_error"]["train"]) == {"x", "y", "z", "distance", "z_bias", "depth_slope"}
+    assert probe["translation_error"]["train"]["distance"] > 0
     assert "linear readout" in capsys.readouterr().out
 
     # A fresh head on the run's frozen features, the training images augmented.

@@ -153,3 +153,13 @@ def test_the_memorize_view_scores_the_training_images_themselves(tmp_path):
     assert bench_learning.first_images_view(data, tmp_path, 2) == view  # made once
     variant = bench_learning.VARIANTS["memorize"]
     assert variant["data"] == "memorize" and "--no-6dof-augmentation" in variant["flags"]
+
+
+def test_more_images_keep_the_held_out_count_and_the_default_keeps_the_dataset():
+    cpu = bench_learning.PROTOCOLS["cpu"]
+    assert bench_learning.with_images(cpu, None) is cpu and bench_learning.with_images(cpu, 1000) is cpu
+    more = bench_learning.with_images(cpu, 4200)
+    assert more["num_images"] == 4200
+    assert round((1 - more["train_fraction"]) * 4200) == bench_learning.held_out_images(cpu) == 200
+    with pytest.raises(SystemExit):
+        bench_learning.parse_args(["--images", "200"])

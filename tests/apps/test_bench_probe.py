@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from benchmarks.bench_probe import head_errors, nearest_rotations, readout_errors, ridge_readout
+from benchmarks.bench_probe import head_errors, nearest_rotations, readout_errors, ridge_readout, translation_errors
 
 
 def test_nearest_rotations_are_rotations_and_keep_a_rotation():
@@ -56,3 +56,18 @@ def test_a_head_that_gives_one_rotation_has_no_spread_and_images_without_anchors
     # A head that is right everywhere: no error, and the spread of the true rotations themselves.
     error, spread = head_errors(truth, truth)
     assert error == pytest.approx(0.0, abs=1e-5) and spread > 60.0
+
+
+def test_translation_errors_per_axis_the_depth_bias_and_slope():
+    rng = np.random.default_rng(3)
+    truth = np.column_stack([rng.uniform(-100, 100, 50), rng.uniform(-80, 80, 50), rng.uniform(500, 1100, 50)])
+    # A head that shrinks the depth half way to 800 mm and sits 5 mm off in x.
+    head = np.column_stack([truth[:, 0] + 5.0, truth[:, 1], 800.0 + 0.5 * (truth[:, 2] - 800.0)])
+    head = np.vstack([head, np.full((1, 3), np.nan)])  # an image without a positive anchor
+    errors = translation_errors(np.vstack([truth, np.zeros((1, 3))]), head)
+    assert errors["x"] == pytest.approx(5.0) and errors["y"] == pytest.approx(0.0)
+    assert errors["depth_slope"] == pytest.approx(0.5)
+    assert errors["z"] == pytest.approx(np.mean(np.abs(0.5 * (truth[:, 2] - 800.0))))
+    assert errors["z_bias"] == pytest.approx(np.mean(0.5 * (800.0 - truth[:, 2])))
+    assert translation_errors(truth, truth)["depth_slope"] == pytest.approx(1.0)
+    assert translation_errors(truth, np.column_stack([truth[:, :2], np.full(50, 800.0)]))["depth_slope"] == 0.0

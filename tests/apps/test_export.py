@@ -130,6 +130,16 @@ def test_onnx_parity_and_inference_cli(model, inputs, tmp_path):
     check_inference_on(path, tmp_path)
 
 
+@needs_onnx
+def test_onnx_parity_of_the_anchor_depth_form(inputs, tmp_path):
+    from tests._inference_fixture import tiny_model
+
+    model = tiny_model(depth_form="anchor", depth_reference=120.0)
+    loaded = ExportedModel(export.export_model(model, "onnx", tmp_path / "anchor.onnx"))
+    reference = model.predict_detections(*inputs)
+    assert_parity(loaded.predict(*inputs), reference)
+
+
 @pytest.mark.slow
 def test_tflite_parity_numpy_nms(model, inputs, tmp_path):
     legacy = tmp_path / "model.tflite.json"  # the metadata file of an older export: replaced by the entry inside

@@ -17,6 +17,7 @@ from epose.core.anchors import (
     translation_transform,
 )
 from efficientpose.layers import (
+    AnchorDepth,
     BatchNormalization,
     CalculateTxTy,
     FilterDetections,
@@ -128,6 +129,38 @@ def test_translation_formula_hand_computed():
     np.testing.assert_allclose(target, [[0.5, -0.25, 800.0]])
 
 
+def test_anchor_depth_is_the_depth_at_which_the_reference_size_fills_the_anchor_times_the_factor():
+    size, reference = 128, 150.0
+    anchors, _ = anchors_for_shape((size, size))
+    sides = np.sqrt((anchors[:, 2] - anchors[:, 0]) * (anchors[:, 3] - anchors[:, 1]))
+    first, larger = 0, int(np.argmax(sides))  # a P3 anchor, and one of the largest P7 anchors
+    raw = np.zeros((1, len(anchors), 3), np.float32)
+    raw[0, :, :2] = [0.5, -0.25]
+    raw[0, first, 2], raw[0, larger, 2] = np.log(0.5), np.log(0.5)
+    camera = np.array([[600.0, 500.0, 20.0, 5.0, 1000.0, 0.5]], np.float32)
+    depth = np.asarray(AnchorDepth(size, reference)([raw, camera]))
+    np.testing.assert_array_equal(depth[..., :2], raw[..., :2])  # the 2D offsets pass through
+    t = np.asarray(CalculateTxTy()([RegressTranslation(size)(depth), camera]))[0]
+    focal = 600.0 * 0.5  # network-input pixels
+    for anchor in (first, larger):
+        # An object of the reference size at this depth looks twice the anchor's side.
+        np.testing.assert_allclose(focal * reference / t[anchor, 2], 2 * sides[anchor], rtol=1e-5)
+    # The same output at a four times larger anchor is a four times nearer object.
+    np.testing.assert_allclose(t[first, 2] / t[larger, 2], sides[larger] / sides[first], rtol=1e-5)
+    # A diverging head gives a large depth, not inf or NaN.
+    raw[0, first, 2] = 1e4
+    assert np.isfinite(np.asarray(AnchorDepth(size, reference)([raw, camera]))).all()
+
+
+def test_the_anchor_depth_adds_no_weights_and_the_raw_form_is_the_originals_graph():
+    raw = ep.build_efficientpose(0, 1, input_size=128)
+    anchor = ep.build_efficientpose(0, 1, input_size=128, depth_form="anchor", depth_reference=90.0)
+    assert "translation_depth" not in [layer.name for layer in raw.layers]
+    assert anchor.get_layer("translation_depth").depth_reference == 90.0
+    assert [w.shape for w in raw.weights] == [w.shape for w in anchor.weights]  # the same weight file fits
+    assert anchor.config.to_dict()["depth_form"] == "anchor"
+
+
 def test_anchor_assignment_rules():
     anchors = np.array([[0, 0, 10, 10], [0, 0, 9, 10], [20, 20, 30, 30], [50, 50, 60, 60]], float)
     gt = np.array([[0, 0, 10, 10], [22, 22, 36, 36]], float)
@@ -215,6 +248,7 @@ def test_prediction_view_saves_and_loads_without_custom_objects(tiny_scale_model
 
 @pytest.mark.parametrize("layer", [
     RegressBoxes(256), RegressTranslation(128), CalculateTxTy(), ScaleActivation("exp_offset", 0.3),
+    AnchorDepth(128, 155.0),
     FilterDetections(score_threshold=0.3, max_detections=7, nms_threshold=0.4, class_specific_filter=False),
 ])
 def test_custom_layers_round_trip_their_config(layer):
@@ -232,6 +266,8 @@ def test_custom_layers_round_trip_their_config(layer):
     (dict(phi=0, num_classes=1, norm="layer"), "norm must be one of"),
     (dict(phi=0, num_classes=1, scale_activation="softplus"), "scale_activation must be one of"),
     (dict(phi=0, num_classes=1, input_size=300), "multiple of 128"),
+    (dict(phi=0, num_classes=1, depth_form="log"), "depth_form must be one of"),
+    (dict(phi=0, num_classes=1, depth_form="anchor", depth_reference=0.0), "depth_reference must be > 0"),
 ])
 def test_bad_model_arguments_name_the_value(kwargs, message):
     with pytest.raises(ValueError, match=message):

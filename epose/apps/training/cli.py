@@ -22,8 +22,8 @@ from epose.apps.training.recipe import apply_recipe, given_options
 from epose.apps.training.resume import resumed_arguments
 from epose.core.cli import InputError, check_output_folder, positive_float, positive_int, reading, share_options
 from epose.core.cli import parse_args as parse_shared_options
-from epose.core.config import (DEFAULT_LOSS_WEIGHTS, IMAGENET_NOTOP_SHA256, ORIGINAL_LEARNING_RATE, POSE_LOSSES,
-                               ROTATION_PARAMETERS)
+from epose.core.config import (DEFAULT_LOSS_WEIGHTS, DEPTH_FORMS, IMAGENET_NOTOP_SHA256, ORIGINAL_LEARNING_RATE,
+                               POSE_LOSSES, ROTATION_PARAMETERS)
 from epose.core.outputs import INFERENCE_SCORE_THRESHOLD
 from generators.registry import (DATASET_USAGE, DATASETS, DatasetError, add_dataset_subcommands, check_dataset_path,
                                  dataset_entry)
@@ -127,6 +127,11 @@ def _epose_options(parser):
     parser.add_argument("--rotation", choices=tuple(ROTATION_PARAMETERS), default="axis_angle",
                         help="form of the rotation head: axis_angle (original) or 6d (two matrix columns, "
                              "continuous; outputs and exports stay axis-angle)")
+    parser.add_argument("--depth", choices=DEPTH_FORMS, default="raw",
+                        help="form of the translation head's depth: raw (original: the head's value times "
+                             "the translation scale) or anchor (the log of a factor of the depth at which an "
+                             "object of the dataset's mean diameter fills the anchor, as the box deltas are "
+                             "anchor-relative)")
     parser.add_argument("--loss-points", choices=("mesh", "cube"), default=None,
                         help="loss points: mesh samples (original; the default for Linemod and Occlusion) "
                              "or the 8 cube corners (ePose; the default with --one-class, nuScenes and KITTI)")

@@ -8,7 +8,8 @@ from efficientpose.model import ORIGINAL_CLIPNORM, build_efficientpose, original
 from efficientpose.schedules import WarmupCosine
 from efficientpose.weights import WeightsMismatchError, load_weights
 from epose.apps.runs import BadInput
-from epose.core.config import DEFAULT_LOSS_WEIGHTS, IMAGENET_NOTOP_SHA256, IMAGENET_URL, ROTATION_PARAMETERS
+from epose.core.config import (DEFAULT_LOSS_WEIGHTS, IMAGENET_NOTOP_SHA256, IMAGENET_URL, ROTATION_PARAMETERS,
+                               ModelConfig)
 
 # Names of the backbone layers (EfficientNet naming, fixed by the weight contract).
 BACKBONE_PREFIXES = ("stem_", "block")
@@ -22,7 +23,14 @@ def create_model(args, generator):
         freeze_bn=not args.no_freeze_bn, input_size=args.image_size, scale_offset=args.scale_offset,
         translation_scale_norm=float(generator.translation_scale_norm),
         num_rotation_parameters=ROTATION_PARAMETERS[args.rotation],
+        depth_form=getattr(args, "depth", "raw"), depth_reference=depth_reference(generator),
     )
+
+
+def depth_reference(generator) -> float:
+    """The mean diameter of the generator's objects (dataset units), the anchor depth form's object size."""
+    diameters = [float(d) for d in generator.get_objects_diameter_dict().values() if d and float(d) > 0]
+    return sum(diameters) / len(diameters) if diameters else ModelConfig.depth_reference
 
 
 def imagenet_weights_path(phi) -> str:
