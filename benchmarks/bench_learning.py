@@ -47,6 +47,10 @@ PROTOCOLS = {
     "cpu": dict(image_size=256, batch_size=4, num_images=1000, occlusion_images=400),
     "full": dict(image_size=512, batch_size=8, num_images=2000, occlusion_images=1000),
 }
+# The most steps between two evaluations (an epoch): one pass over the training images of each
+# protocol's bunny data, so that --images N keeps the learning curve's points and the schedule's
+# rounding to whole epochs.
+EPOCH_STEPS = 200
 # The synthetic writer's default share of training images; a protocol's held-out images are the
 # rest of its num_images, and stay as many when --images renders more.
 TRAIN_FRACTION = 0.8
@@ -315,6 +319,15 @@ def _figures(logs, clock, minutes) -> dict:
             "curve_translation_error_mm": [point[4] for point in clock.curve]}
 
 
+def schedule(variant, train_images, batch_size, total_steps):
+    """(epochs, steps per epoch) of a run of at least ``total_steps`` steps, rounded up to whole epochs:
+    one pass over the ``train_images`` an epoch, at most ``EPOCH_STEPS`` steps. A variant with its own
+    length keeps it (``--minutes`` then only caps it)."""
+    steps_per_epoch = variant.get("steps_per_epoch") or min(EPOCH_STEPS, train_images // batch_size)
+    total = max(total_steps, steps_per_epoch)
+    return variant.get("epochs") or max(1, math.ceil(total / steps_per_epoch)), steps_per_epoch
+
+
 def run_variant(name, protocol, seed, minutes, out, steps=None, recipe="current") -> dict:
     """Renders the variant's data if needed, sets the schedule's length, trains for the budget,
     returns the held-out figures.
@@ -330,10 +343,8 @@ def run_variant(name, protocol, seed, minutes, out, steps=None, recipe="current"
         probe = step_seconds(variant, protocol, data, seed, recipe)
         gc.collect()
         keras.backend.clear_session()
-    steps_per_epoch = variant.get("steps_per_epoch") or training_images(data, variant) // protocol["batch_size"]
-    total = max(steps if steps is not None else int(minutes * 60.0 / probe), steps_per_epoch)
-    # A variant with its own length keeps it; --minutes then only caps it.
-    epochs = variant.get("epochs") or max(1, math.ceil(total / steps_per_epoch))
+    epochs, steps_per_epoch = schedule(variant, training_images(data, variant), protocol["batch_size"],
+                                       steps if steps is not None else int(minutes * 60.0 / probe))
     extra = []
     if "cosine" in recipe_argv(variant, recipe) + variant["flags"]:
         extra = ["--warmup-steps", str(warmup_steps(epochs, steps_per_epoch))]

@@ -163,3 +163,12 @@ def test_more_images_keep_the_held_out_count_and_the_default_keeps_the_dataset()
     assert round((1 - more["train_fraction"]) * 4200) == bench_learning.held_out_images(cpu) == 200
     with pytest.raises(SystemExit):
         bench_learning.parse_args(["--images", "200"])
+
+
+def test_an_epoch_is_one_pass_over_the_training_images_and_at_most_200_steps():
+    base, memorize = bench_learning.VARIANTS["base"], bench_learning.VARIANTS["memorize"]
+    assert bench_learning.schedule(base, 800, 4, 3200) == (16, 200)
+    assert bench_learning.schedule(base, 4000, 4, 3200) == (16, 200)  # --images 4200: the same schedule
+    assert bench_learning.schedule(base, 320, 4, 3000) == (38, 80)  # the Occlusion scene's 320 images
+    assert bench_learning.schedule(base, 800, 4, 10) == (1, 200)  # at least one epoch
+    assert bench_learning.schedule(memorize, 16, 4, 3200) == (14, 50)  # a variant's own length
