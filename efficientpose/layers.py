@@ -189,7 +189,8 @@ class AnchorDepth(_AnchorLayer):
     Output: (B, A, 3) = (dx, dy, tz).
     """
 
-    # exp() of a larger value overflows float32 within a few steps of a diverging run.
+    # A diverging head's exp() overflows float32 at 88; clipped well below, the depth stays finite
+    # after its products with the camera values.
     MAX_LOG_FACTOR = 20.0
 
     def __init__(self, image_size, depth_reference, anchor_params=None, **kwargs):

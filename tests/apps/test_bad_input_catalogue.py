@@ -184,7 +184,7 @@ CASES = [
      "benchmark.py", ["--weights", "empty is not a run folder"]),
     ("benchmark: learning on fewer images than it holds out", ["benchmark.py", "learning", "--images", "100",
                                                                "--out", "{tmp}/learning"],
-     "benchmark.py", ["--images must be more than the 200 held-out images, got 100"]),
+     "python benchmark.py learning", ["--images must be more than the 200 held-out images, got 100"]),
     ("benchmark: headfit of no step", ["benchmark.py", "headfit", "--weights", "{tmp}/empty", "--steps", "0"],
      "benchmark.py", ["--steps must be >= 1, got 0"]),
 ]
