@@ -41,6 +41,7 @@ from epose.apps.training.recipe import BUILT_IN_RECIPE, FULL_CIRCLE_DEFAULTS, re
 from epose.apps.training.run import TRACE_FIRST_MIN_STEPS
 from epose.core.cli import check_output_file, check_output_folder
 from epose.core.files import write_atomically
+from generators.synthetic.spec import DatasetSpec
 from eval.plots import plot_learning_curves
 
 PROTOCOLS = {
@@ -53,7 +54,7 @@ PROTOCOLS = {
 EPOCH_STEPS = 200
 # The synthetic writer's default share of training images; a protocol's held-out images are the
 # rest of its num_images, and stay as many when --images renders more.
-TRAIN_FRACTION = 0.8
+TRAIN_FRACTION = DatasetSpec.train_fraction
 OBJECT = ("bunny", 6)
 # The memorize variant's training images (the first of the base variant's) and its test split.
 MEMORIZE_IMAGES = 16

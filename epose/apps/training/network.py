@@ -23,7 +23,7 @@ def create_model(args, generator):
         freeze_bn=not args.no_freeze_bn, input_size=args.image_size, scale_offset=args.scale_offset,
         translation_scale_norm=float(generator.translation_scale_norm),
         num_rotation_parameters=ROTATION_PARAMETERS[args.rotation],
-        depth_form=getattr(args, "depth", "raw"), depth_reference=depth_reference(generator),
+        depth_form=args.depth, depth_reference=depth_reference(generator),
     )
 
 
