@@ -34,11 +34,7 @@ import sys
 import tempfile
 import time
 
-import keras
-
-from epose.apps.training import train
 from epose.apps.training.recipe import BUILT_IN_RECIPE, FULL_CIRCLE_DEFAULTS, recipe_flags, warmup_steps
-from epose.apps.training.run import TRACE_FIRST_MIN_STEPS
 from epose.core.cli import check_output_file, check_output_folder
 from epose.core.files import write_atomically
 from generators.synthetic.spec import DatasetSpec
@@ -220,33 +216,6 @@ def _finite(value, digits=None):
     return float(value) if digits is None else round(float(value), digits)
 
 
-class Clock(keras.callbacks.Callback):
-    """Training time (evaluation and the first, tracing step excluded), the budget stop and the curve."""
-
-    def __init__(self, budget_s=math.inf, max_steps=None):
-        super().__init__()
-        self.budget_s, self.max_steps = budget_s, max_steps
-        self.train_s, self.steps, self.step_s, self.curve = 0.0, 0, [], []
-
-    def on_train_batch_begin(self, batch, logs=None):
-        self.began = time.perf_counter()
-
-    def on_train_batch_end(self, batch, logs=None):
-        seconds = time.perf_counter() - self.began
-        self.step_s.append(seconds)
-        self.steps += 1
-        # The first step traces the graph: compile time, not training time.
-        self.train_s += seconds if self.steps > 1 else 0.0
-        if self.train_s >= self.budget_s or (self.max_steps is not None and self.steps >= self.max_steps):
-            self.model.stop_training = True
-
-    def on_epoch_end(self, epoch, logs=None):
-        if logs and "ADD(-S)" in logs:
-            self.curve.append([self.steps, float(logs["ADD(-S)"]), round(self.train_s / 60.0, 2),
-                               _finite(logs.get("mean_rotation_error"), 3), _finite(logs.get("mean_translation_error"), 3)])
-        self.last_logs = dict(logs or {})
-
-
 def _dataset_argv(variant: dict, data) -> list:
     """The dataset subcommand of a variant's ``train.py`` command."""
     if variant.get("data") == "occlusion":
@@ -289,6 +258,9 @@ def step_seconds(variant, protocol, data, seed, recipe="current") -> float:
     The probe is set up as a run of ``TRACE_FIRST_MIN_STEPS`` steps, so that it
     runs the graph a real run runs, and stops after ``PROBE_STEPS``.
     """
+    from benchmarks.learning_clock import Clock
+    from epose.apps.training.run import TRACE_FIRST_MIN_STEPS, train
+
     clock = Clock(max_steps=PROBE_STEPS)
     with tempfile.TemporaryDirectory(prefix="bench-learning-probe-") as work:
         argv = _argv(variant, protocol, data, seed, 1, max(PROBE_STEPS, TRACE_FIRST_MIN_STEPS), work,
@@ -316,8 +288,8 @@ def _figures(logs, clock, minutes) -> dict:
             "steps": clock.steps, "minutes": round(clock.train_s / 60.0, 2), "budget_minutes": minutes,
             "curve": [point[:2] for point in clock.curve], "curve_minutes": [point[2] for point in clock.curve],
             # The pose errors of the matched detections at each evaluation (None: no match).
-            "curve_rotation_error_deg": [point[3] for point in clock.curve],
-            "curve_translation_error_mm": [point[4] for point in clock.curve]}
+            "curve_rotation_error_deg": [_finite(point[3], 3) for point in clock.curve],
+            "curve_translation_error_mm": [_finite(point[4], 3) for point in clock.curve]}
 
 
 def schedule(variant, train_images, batch_size, total_steps):
@@ -343,6 +315,8 @@ def run_variant(name, protocol, seed, minutes, out, steps=None, recipe="current"
     if steps is None:
         probe = step_seconds(variant, protocol, data, seed, recipe)
         gc.collect()
+        import keras
+
         keras.backend.clear_session()
     epochs, steps_per_epoch = schedule(variant, training_images(data, variant), protocol["batch_size"],
                                        steps if steps is not None else int(minutes * 60.0 / probe))
@@ -356,6 +330,9 @@ def run_variant(name, protocol, seed, minutes, out, steps=None, recipe="current"
     length = f"step {probe:.2f} s" if probe is not None else f"--steps {steps}"
     print(f"[{name}] {length} -> {epochs} epochs x {steps_per_epoch} steps: "
           f"{shlex.join(['python', 'train.py', *argv])}", flush=True)
+    from benchmarks.learning_clock import Clock
+    from epose.apps.training.run import train
+
     clock = Clock(budget_s=minutes * 60.0)
     result = train(argv, extra_callbacks=[clock])
     figures = _figures(clock.last_logs, clock, minutes)

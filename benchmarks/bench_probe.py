@@ -17,7 +17,10 @@ says that the information is in the features and that the head does not use
 it. The translation head's prediction, averaged over the same anchors, is
 scored per camera axis (mm): its error across the image (x, y), in depth (z),
 the depth's mean bias, and the slope of the predicted on the true depth (1:
-it follows the depth; 0: one depth for every image).
+it follows the depth; 0: one depth for every image). Where the errors lie: the head's
+median rotation error and the share of images within 10, 15 and 30 degrees, and the
+depth's error and bias in each third of the images by their true depth (near,
+middle, far).
 
     python benchmark.py probe --weights RUN [--at best|last|init] [--ridge 10] [--json probe.json]
 """
@@ -132,12 +135,50 @@ def run(argv=None) -> dict:
     figures = readout_errors(train_x, train_r, test_x, test_r, args.ridge)
     figures["head_test"], figures["head_spread_test"] = head_errors(test_head, test_r)
     figures["head_train"], figures["head_spread_train"] = head_errors(train_head, train_r)
+    figures["head_distribution"] = {"test": rotation_distribution(test_head, test_r),
+                                    "train": rotation_distribution(train_head, train_r)}
     return {"weights": str(args.weights), "at": args.at, "ridge": args.ridge, "train_images": len(train_x),
             "test_images": len(test_x), "feature_size": int(train_x.shape[1]),
             "rotation_error_deg": figures,
             "translation_error": {"test": translation_errors(test_t[:, 0], test_t[:, 1]),
                                   "train": translation_errors(train_t[:, 0], train_t[:, 1])},
+            "depth_bands": {"test": depth_bands(test_t[:, 0], test_t[:, 1]),
+                            "train": depth_bands(train_t[:, 0], train_t[:, 1])},
             "json": args.json}
+
+
+# Rotation errors (degrees) whose share of images the probe reports: ADD at 10 % of the diameter
+# needs about the first of them.
+ROTATION_MARKS = (10, 15, 30)
+DEPTH_BANDS = ("near", "middle", "far")
+
+
+def rotation_distribution(head, truth):
+    """Where the head's rotation errors lie: their median (degrees) and the share of images within each of
+    ``ROTATION_MARKS`` degrees (``within_10``, ...). Images without a positive anchor (NaN) are left out."""
+    kept = np.isfinite(head).all(axis=(1, 2))
+    errors = rotation_error(head[kept], truth[kept])
+    return {"median": float(np.median(errors)),
+            **{f"within_{mark}": float(np.mean(errors <= mark)) for mark in ROTATION_MARKS}}
+
+
+def depth_bands(truth, head):
+    """The depth's error in each third of the images by their true depth (``DEPTH_BANDS``: near to far):
+    per band its true depths' ``range`` (min, max), ``images``, mean absolute depth error ``z`` and
+    ``z_bias`` (predicted - true), dataset units. A head that shrinks every depth towards the near
+    objects' (as a loss averaged over anchors, of which near objects have more, would) shows a bias
+    that grows with the depth. Images without a positive anchor (NaN) are left out."""
+    kept = np.isfinite(head).all(axis=1)
+    depth, error = np.asarray(truth, np.float64)[kept, 2], (np.asarray(head, np.float64) - truth)[kept, 2]
+    order = np.argsort(depth, kind="stable")
+    bands = {}
+    for name, part in zip(DEPTH_BANDS, np.array_split(order, len(DEPTH_BANDS))):
+        if len(part) == 0:
+            bands[name] = {"range": None, "images": 0, "z": None, "z_bias": None}
+            continue
+        bands[name] = {"range": [float(depth[part].min()), float(depth[part].max())], "images": int(len(part)),
+                       "z": float(np.abs(error[part]).mean()), "z_bias": float(error[part].mean())}
+    return bands
 
 
 def translation_errors(truth, head):
@@ -169,6 +210,13 @@ def main(argv=None):
         t = results["translation_error"][split]
         print(f"translation error {name} (dataset units): x {t['x']:.1f}, y {t['y']:.1f}, z {t['z']:.1f}, "
               f"distance {t['distance']:.1f}; depth bias {t['z_bias']:+.1f}, depth slope {t['depth_slope']:.2f}")
+        spread = errors["head_distribution"][split]
+        print(f"  rotation head {name}: median {spread['median']:.1f} deg; within "
+              + ", ".join(f"{mark} deg {spread[f'within_{mark}']:.0%}" for mark in ROTATION_MARKS))
+        print("  depth " + "; ".join(
+            f"{band} ({values['range'][0]:.0f}-{values['range'][1]:.0f}): error {values['z']:.1f}, "
+            f"bias {values['z_bias']:+.1f}" for band, values in results["depth_bands"][split].items()
+            if values["images"]))
     write_results(results, results.pop("json"))
     return 0
 

@@ -11,7 +11,7 @@ from benchmarks import bench_learning
 
 class _Clock:
     steps, train_s = 120, 90.0
-    curve = [[40, 0.0, 0.5, None, None], [80, 0.05, 1.0, 90.0, 100.0], [120, 0.125, 1.5, 30.5, 20.25]]
+    curve = [[40, 0.0, 0.5, None, math.nan], [80, 0.05, 1.0, 90.0, 100.0], [120, 0.125, 1.5, 30.51234, 20.25]]
 
 
 def test_figures_take_the_last_evaluation_and_drop_undefined_values():
@@ -22,7 +22,7 @@ def test_figures_take_the_last_evaluation_and_drop_undefined_values():
     assert figures["rotation_error_deg"] is None  # NaN (no detection) is not a figure
     assert figures["curve"] == [[40, 0.0], [80, 0.05], [120, 0.125]] and figures["minutes"] == 1.5
     assert figures["steps"] == 120 and figures["budget_minutes"] == 2.0
-    assert figures["curve_rotation_error_deg"] == [None, 90.0, 30.5]
+    assert figures["curve_rotation_error_deg"] == [None, 90.0, 30.512]  # as logged, rounded
     assert figures["curve_translation_error_mm"] == [None, 100.0, 20.25]
 
 

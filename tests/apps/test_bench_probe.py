@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from benchmarks.bench_probe import head_errors, nearest_rotations, readout_errors, ridge_readout, translation_errors
+from benchmarks.bench_probe import (depth_bands, head_errors, nearest_rotations, readout_errors, ridge_readout,
+                                    rotation_distribution, translation_errors)
 
 
 def test_nearest_rotations_are_rotations_and_keep_a_rotation():
@@ -71,3 +72,33 @@ def test_translation_errors_per_axis_the_depth_bias_and_slope():
     assert errors["z_bias"] == pytest.approx(np.mean(0.5 * (800.0 - truth[:, 2])))
     assert translation_errors(truth, truth)["depth_slope"] == pytest.approx(1.0)
     assert translation_errors(truth, np.column_stack([truth[:, :2], np.full(50, 800.0)]))["depth_slope"] == 0.0
+
+
+def test_the_rotation_distribution_gives_the_median_and_the_shares_within_each_mark():
+    truth = Rotation.random(6, random_state=6).as_matrix()
+    # Each image off by a known angle about its own x axis.
+    angles = np.array([5.0, 9.0, 14.0, 20.0, 40.0, 170.0])
+    head = truth @ Rotation.from_euler("x", angles[:, None], degrees=True).as_matrix()
+    head = np.concatenate([head, np.full((1, 3, 3), np.nan)])  # an image without a positive anchor
+    spread = rotation_distribution(head, np.concatenate([truth, truth[:1]]))
+    assert spread["median"] == pytest.approx(17.0, abs=1e-4)
+    assert spread["within_10"] == pytest.approx(2 / 6) and spread["within_15"] == pytest.approx(3 / 6)
+    assert spread["within_30"] == pytest.approx(4 / 6)
+
+
+def test_depth_bands_split_the_images_in_thirds_by_true_depth_and_show_a_growing_bias():
+    rng = np.random.default_rng(7)
+    depth = rng.permutation(np.linspace(400.0, 1200.0, 30))
+    truth = np.column_stack([np.zeros(30), np.zeros(30), depth])
+    # A head that shrinks every depth towards 600 mm: no bias there, more the farther the object.
+    head = np.column_stack([np.zeros(30), np.zeros(30), 600.0 + 0.8 * (depth - 600.0)])
+    head = np.vstack([head, np.full((1, 3), np.nan)])
+    bands = depth_bands(np.vstack([truth, np.full((1, 3), 800.0)]), head)
+    assert [bands[name]["images"] for name in ("near", "middle", "far")] == [10, 10, 10]
+    assert bands["near"]["range"][1] < bands["middle"]["range"][0] <= bands["middle"]["range"][1] < bands["far"]["range"][0]
+    near = np.sort(depth)[:10]
+    assert bands["near"]["z_bias"] == pytest.approx(np.mean(-0.2 * (near - 600.0)))
+    assert bands["near"]["z"] == pytest.approx(np.mean(np.abs(0.2 * (near - 600.0))))
+    assert bands["near"]["z_bias"] > bands["middle"]["z_bias"] > bands["far"]["z_bias"]
+    # Fewer images than bands: the empty band says so rather than failing.
+    assert depth_bands(truth[:2], head[:2])["far"] == {"range": None, "images": 0, "z": None, "z_bias": None}

@@ -27,7 +27,9 @@ TENSORFLOW_FREE = ("generators.linemod", "generators.occlusion", "generators.kit
                    "eval.kitti", "eval.nuscenes_submission", "eval.bop_results",
                    "epose.core.geometry", "epose.core.drawing",
                    # train.py checks its command line before it imports TensorFlow.
-                   "epose.apps.training.cli", "epose.apps.training.resume", "epose.apps.training.entry")
+                   "epose.apps.training.cli", "epose.apps.training.resume", "epose.apps.training.entry",
+                   # A long benchmark checks its options (and answers -h) before it loads Keras.
+                   "benchmarks.bench_learning", "benchmarks.bench_probe")
 
 
 @pytest.fixture(scope="module")
