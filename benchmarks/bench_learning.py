@@ -96,6 +96,10 @@ VARIANTS = {
     # next: the depth as a log-factor of each anchor's own depth, as the box deltas are anchor-relative.
     "anchor_depth": dict(flags=["--loss-points", "mesh", "--depth", "anchor"], paper=None,
                          what="the recipe, the translation head's depth a log-factor of its anchor's depth"),
+    # The pose loss is a mean over positive anchors, of which an object near the camera has several times
+    # more than a far one (python benchmark.py probe shows the depth's bias per depth): every object alike.
+    "instance_weighting": dict(flags=["--loss-points", "mesh", "--pose-weighting", "instance"], paper=None,
+                               what="the recipe with the pose loss averaged over object instances, not anchors"),
     "no_6dof": dict(flags=["--loss-points", "mesh", "--no-6dof-augmentation"], paper=None,
                     what="the recipe without 6DoF augmentation"),
     "cube": dict(flags=["--loss-points", "cube"], paper=0.91,

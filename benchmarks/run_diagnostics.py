@@ -89,7 +89,8 @@ def run_losses(train_args, generator):
     return build_losses(generator.get_all_3d_model_points_array_for_loss(), scale_subnet=train_args.scale_subnet,
                         symmetric_loss=train_args.symmetric_loss, volume_weight=train_args.volume_weight,
                         num_rotation_parameters=ROTATION_PARAMETERS[train_args.rotation],
-                        pose_loss=train_args.pose_loss, rotation_weight=train_args.rotation_weight)
+                        pose_loss=train_args.pose_loss, rotation_weight=train_args.rotation_weight,
+                        pose_weighting=train_args.pose_weighting)
 
 
 def single_object_images(model, generator, num_rotation_parameters, augment_seed=None, chunk=16):

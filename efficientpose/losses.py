@@ -44,7 +44,7 @@ import numpy as np
 import tensorflow as tf
 
 from efficientpose.rotations import axis_angle_to_matrix, rotation_matrix
-from epose.core.config import DEFAULT_LOSS_WEIGHTS, POSE_LOSSES, ROTATION_PARAMETERS
+from epose.core.config import DEFAULT_LOSS_WEIGHTS, POSE_LOSSES, POSE_WEIGHTINGS, ROTATION_PARAMETERS
 from epose.core.outputs import (
     NUM_ROTATION_PARAMETERS,
     transformation_target_layout,
@@ -284,6 +284,15 @@ class TransformationLoss(keras.losses.Loss):
     error (docs/RESULTS.md says what each form reached in training).
     Both forms are 0 exactly at the true pose.
 
+    ``pose_weighting="instance"`` averages each object instance's positive
+    anchors first, then the instances, so that every object of the batch
+    weighs the same. In the original's mean over anchors an object weighs by
+    the anchors it covers, which grow with its area in the image: on the
+    built-in data an object at 0.4-0.6 m has about seven times the positive
+    anchors of one at 1.0-1.2 m, and a head that underfits the depth shrinks
+    it towards the near objects'. An instance is the anchors of one image with
+    the same true translation (two objects never share one).
+
     Args:
         model_points: array-like (num_classes, P, 3), float. Prior points of
             each class in the object frame (mm): cube corners or mesh samples,
@@ -303,6 +312,9 @@ class TransformationLoss(keras.losses.Loss):
             takes only 1. From random weights the translation term dominates
             the gradient on the layers the heads share (``python benchmark.py
             gradients`` measures each term's).
+        pose_weighting: str. ``"anchor"`` (the original's: the mean over
+            positive anchors) or ``"instance"`` (the mean over instances of
+            the mean over their anchors).
 
     Call:
         y_true: (B, A, T + 3), T = ``transformation_width(scale_subnet)``: rotation
@@ -324,6 +336,7 @@ class TransformationLoss(keras.losses.Loss):
         volume_weight=1.0,
         pose_loss="joint",
         rotation_weight=1.0,
+        pose_weighting="anchor",
         name="transformation_loss",
         **kwargs,
     ):
@@ -360,6 +373,9 @@ class TransformationLoss(keras.losses.Loss):
                 f"rotation_weight ({rotation_weight}) weighs the rotation term against the translation term of "
                 f"pose_loss='disentangled'; pose_loss={pose_loss!r} has one term, so give rotation_weight=1.0 "
                 "or pose_loss='disentangled'.")
+        if pose_weighting not in POSE_WEIGHTINGS:
+            raise ValueError(f"pose_weighting ({pose_weighting!r}) must be one of {POSE_WEIGHTINGS}.")
+        self.pose_weighting = pose_weighting
         self.rotation_weight = rotation_weight
         self.pose_loss = pose_loss
         self.model_points = points
@@ -406,16 +422,16 @@ class TransformationLoss(keras.losses.Loss):
         points_pred = transform_points(prior, p["rotation"], t["translation"] if disentangled else p["translation"],
                                        p["scale"])
 
+        # One loss per positive anchor, in the order of ``positive``: ADD on asymmetric, ADD-S on symmetric ones.
         asymmetric = tf.logical_not(is_symmetric)
-        add = add_distance(tf.boolean_mask(points_pred, asymmetric), tf.boolean_mask(points_true, asymmetric))
-        total = tf.reduce_sum(add)
-
-        sym_pred = tf.boolean_mask(points_pred, is_symmetric)
-        sym_true = tf.boolean_mask(points_true, is_symmetric)
-        total += tf.reduce_sum(add_s_distance(sym_pred, sym_true))
-        total *= self.rotation_weight
+        anchors = tf.range(tf.shape(positive)[0])
+        per_anchor = tf.dynamic_stitch(
+            [tf.boolean_mask(anchors, asymmetric), tf.boolean_mask(anchors, is_symmetric)],
+            [add_distance(tf.boolean_mask(points_pred, asymmetric), tf.boolean_mask(points_true, asymmetric)),
+             add_s_distance(tf.boolean_mask(points_pred, is_symmetric), tf.boolean_mask(points_true, is_symmetric))])
+        per_anchor = tf.reshape(per_anchor, [-1]) * self.rotation_weight
         if disentangled:
-            total += tf.reduce_sum(_safe_sqrt(tf.reduce_sum(tf.square(p["translation"] - t["translation"]), axis=-1)))
+            per_anchor += _safe_sqrt(tf.reduce_sum(tf.square(p["translation"] - t["translation"]), axis=-1))
 
         if self.symmetric_loss == "add_s_volume":
             scale_true = tf.boolean_mask(t["scale"], is_symmetric)
@@ -423,10 +439,23 @@ class TransformationLoss(keras.losses.Loss):
             object_points = tf.boolean_mask(prior, is_symmetric) * scale_true[:, None, :]
             radius = tf.reduce_mean(_safe_sqrt(tf.reduce_sum(tf.square(object_points), axis=-1)), axis=-1)
             extent = self.volume_weight * radius * extent_log_error(scale_pred, scale_true)
-            total += tf.reduce_sum(extent)
+            per_anchor = tf.tensor_scatter_nd_add(per_anchor, tf.boolean_mask(anchors, is_symmetric)[:, None], extent)
 
-        count = tf.cast(tf.shape(positive)[0], total.dtype)
-        return _per_replica(total / tf.maximum(count, 1.0))
+        weights = self._anchor_weights(positive, t["translation"], per_anchor.dtype)
+        total = tf.reduce_sum(weights * per_anchor)
+        return _per_replica(total / tf.maximum(tf.reduce_sum(weights), 1.0))
+
+    def _anchor_weights(self, positive, translation, dtype):
+        """(N,) weight of each positive anchor: 1 (``"anchor"``), or 1 / the positive anchors of its
+        instance (``"instance"``; the anchors of one image with the same true translation), so that the
+        weights of an instance sum to 1."""
+        if self.pose_weighting == "anchor":
+            return tf.ones(tf.shape(positive)[:1], dtype)
+        keys = tf.concat([tf.cast(positive[:, :1], translation.dtype), translation], axis=1)  # (N, 4)
+        instances, instance_of = tf.raw_ops.UniqueV2(x=keys, axis=tf.constant([0], tf.int64))
+        anchors_per_instance = tf.math.unsorted_segment_sum(tf.ones_like(instance_of, dtype), instance_of,
+                                                            tf.shape(instances)[0])
+        return 1.0 / tf.gather(anchors_per_instance, instance_of)
 
     def get_config(self):
         config = super().get_config()
@@ -438,13 +467,14 @@ class TransformationLoss(keras.losses.Loss):
             volume_weight=self.volume_weight,
             pose_loss=self.pose_loss,
             rotation_weight=self.rotation_weight,
+            pose_weighting=self.pose_weighting,
         )
         return config
 
 
 def build_losses(model_points, scale_subnet=False, symmetric_loss="add_s", volume_weight=1.0,
                  focal_gamma=ORIGINAL_FOCAL_GAMMA, num_rotation_parameters=NUM_ROTATION_PARAMETERS,
-                 pose_loss="joint", rotation_weight=1.0):
+                 pose_loss="joint", rotation_weight=1.0, pose_weighting="anchor"):
     """The ``loss`` dict for ``model.compile``, keyed by output name.
 
     Args:
@@ -458,6 +488,8 @@ def build_losses(model_points, scale_subnet=False, symmetric_loss="add_s", volum
         pose_loss: str. ``"joint"`` (the original's) or ``"disentangled"``
             (``TransformationLoss``).
         rotation_weight: float > 0. The disentangled form's rotation-term factor.
+        pose_weighting: str. ``"anchor"`` (the original's) or ``"instance"``
+            (``TransformationLoss``).
 
     Returns:
         dict: ``{"classification": FocalLoss, "regression": SmoothL1Loss,
@@ -475,5 +507,6 @@ def build_losses(model_points, scale_subnet=False, symmetric_loss="add_s", volum
             volume_weight=volume_weight,
             pose_loss=pose_loss,
             rotation_weight=rotation_weight,
+            pose_weighting=pose_weighting,
         ),
     }

@@ -252,7 +252,7 @@ class EfficientPoseModel(keras.Model):
 
     # === Training ===
     def compile(self, optimizer=None, loss=None, loss_weights=None, *, model_points=None, symmetric_loss="add_s",
-                volume_weight=1.0, pose_loss="joint", rotation_weight=1.0, **kwargs):
+                volume_weight=1.0, pose_loss="joint", rotation_weight=1.0, pose_weighting="anchor", **kwargs):
         """keras.Model.compile with the original's training defaults.
 
         Args:
@@ -272,6 +272,9 @@ class EfficientPoseModel(keras.Model):
                 (``efficientpose.losses.TransformationLoss``), with ``loss=None``.
             rotation_weight: float > 0. Factor of the disentangled loss's
                 rotation term against its translation term, with ``loss=None``.
+            pose_weighting: ``"anchor"`` (the original's mean over positive
+                anchors) or ``"instance"`` (every object instance alike), with
+                ``loss=None``.
             **kwargs: further ``keras.Model.compile`` arguments (``metrics``,
                 ``run_eagerly``, ``jit_compile``, ...).
         """
@@ -285,7 +288,7 @@ class EfficientPoseModel(keras.Model):
                                 num_rotation_parameters=self._model_config.num_rotation_parameters,
                                 symmetric_loss=symmetric_loss, volume_weight=volume_weight,
                                 focal_gamma=ORIGINAL_FOCAL_GAMMA, pose_loss=pose_loss,
-                                rotation_weight=rotation_weight)
+                                rotation_weight=rotation_weight, pose_weighting=pose_weighting)
         elif model_points is not None:
             raise ValueError("compile() got both loss= and model_points=; model_points= only builds the default "
                              "losses, so pass one of them.")

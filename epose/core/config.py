@@ -51,6 +51,9 @@ DEPTH_FORMS = ("raw", "anchor")
 DEFAULT_LOSS_WEIGHTS = {"classification": 1.0, "regression": 1.0, "transformation": 0.02}
 # Forms of the pose term: the original's one point loss, or rotation and translation apart.
 POSE_LOSSES = ("joint", "disentangled")
+# How the pose term averages its anchors: each positive anchor alike (the original's, so an object near
+# the camera, which covers more anchors, weighs more), or each object instance alike.
+POSE_WEIGHTINGS = ("anchor", "instance")
 # Adam's learning rate of the original training script.
 ORIGINAL_LEARNING_RATE = 1e-4
 # ImageNet EfficientNet weights of the original (qubvel/efficientnet, autoaugment, no top), by phi.

@@ -223,3 +223,20 @@ def test_depth_option_builds_the_anchor_depth_with_the_datasets_mean_diameter(tm
     assert model.config.depth_form == "anchor" and model.config.depth_reference == pytest.approx(diameter)
     with pytest.raises(SystemExit):
         cli.parse_args(["--depth", "log", "linemod", str(tmp_path)])
+
+
+def test_pose_weighting_option_reaches_the_compiled_transformation_loss(tmp_path):
+    from epose.apps.training.network import compile_model, create_model
+    from epose.apps.training.run import create_generators
+    from tests._linemod_fixture import make_linemod
+
+    make_linemod(str(tmp_path), object_ids=(1,), num_images=4, seed=0)
+    assert cli.parse_args(["linemod", str(tmp_path)]).pose_weighting == "anchor"  # the original's
+    args = cli.parse_args(["--phi", "0", "--image-size", "128", "--pose-weighting", "instance", "linemod",
+                           str(tmp_path), "--object-id", "1"])
+    generator = create_generators(args)["train"]
+    model = create_model(args, generator)
+    compile_model(model, generator, args)
+    assert model.loss["transformation"].pose_weighting == "instance"
+    with pytest.raises(SystemExit):
+        cli.parse_args(["--pose-weighting", "object", "linemod", str(tmp_path)])

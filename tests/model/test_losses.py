@@ -66,10 +66,11 @@ def smooth_l1_numpy(y_true, y_pred, sigma):
 
 
 def transformation_numpy(y_true, y_pred, points, scale_subnet, symmetric_loss="add_s", volume_weight=1.0,
-                         pose_loss="joint", rotation_weight=1.0):
+                         pose_loss="joint", rotation_weight=1.0, pose_weighting="anchor"):
     w = 9 if scale_subnet else 6
-    values = []
+    values, instances = [], []
     for b, a in zip(*np.nonzero(y_true[..., -1] == 1)):
+        instances.append((b, *y_true[b, a, w - 3 : w]))
         t, p = y_true[b, a].astype(np.float64), y_pred[b, a].astype(np.float64)
         prior = points[int(round(t[w + 1]))].astype(np.float64)
         s_true = t[3:6] if scale_subnet else np.ones(3)
@@ -88,6 +89,11 @@ def transformation_numpy(y_true, y_pred, points, scale_subnet, symmetric_loss="a
         if pose_loss == "disentangled":
             value += np.linalg.norm(p[w - 3 : w] - t[w - 3 : w])
         values.append(value)
+    if pose_weighting == "instance":  # each instance's mean over its anchors, then the mean over instances
+        per_instance = {}
+        for key, value in zip(instances, values):
+            per_instance.setdefault(key, []).append(value)
+        values = [np.mean(group) for group in per_instance.values()]
     return float(np.mean(values)) if values else 0.0
 
 
@@ -245,6 +251,68 @@ def test_the_rotation_weight_scales_the_rotation_term_alone(scale_subnet, symmet
     restored = TransformationLoss.from_config(json.loads(json.dumps(loss.get_config())))
     assert restored.rotation_weight == 4.0
     np.testing.assert_allclose(float(restored(y_true, y_pred)), expected, rtol=1e-4)
+
+
+def grouped_instances(rng, scale_subnet, sizes):
+    """Targets whose positive anchors form instances of the given numbers of anchors: each instance
+    copies its first anchor's targets (pose, class, symmetry) to the next ones of its image."""
+    points, y_true, y_pred = transformation_inputs(rng, scale_subnet, batch=len(sizes), anchors=12)
+    y_true[..., -1] = 0.0
+    for image, image_sizes in enumerate(sizes):
+        anchor = 0
+        for size in image_sizes:
+            y_true[image, anchor:anchor + size, :-1] = y_true[image, anchor, :-1]
+            y_true[image, anchor:anchor + size, -1] = 1.0
+            anchor += size + 1  # a background anchor between two instances
+    return points, y_true, y_pred
+
+
+@pytest.mark.parametrize("scale_subnet, symmetric_loss, pose_loss",
+                         [(False, "add_s", "joint"), (True, "add_s_volume", "disentangled")])
+def test_instance_weighting_weighs_every_object_alike_whatever_its_anchors(scale_subnet, symmetric_loss, pose_loss):
+    # Image 0: an object on 5 anchors and one on 1; image 1: one on 3.
+    points, y_true, y_pred = grouped_instances(np.random.default_rng(16), scale_subnet, [[5, 1], [3]])
+    kwargs = dict(scale_subnet=scale_subnet, symmetric_loss=symmetric_loss, pose_loss=pose_loss)
+    by_anchor = TransformationLoss(points, **kwargs)
+    by_instance = TransformationLoss(points, pose_weighting="instance", **kwargs)
+    for weighting, loss in (("anchor", by_anchor), ("instance", by_instance)):
+        expected = transformation_numpy(y_true, y_pred, points, scale_subnet, symmetric_loss, pose_loss=pose_loss,
+                                        pose_weighting=weighting)
+        np.testing.assert_allclose(float(loss(y_true, y_pred)), expected, rtol=1e-4)
+    assert abs(float(by_instance(y_true, y_pred)) - float(by_anchor(y_true, y_pred))) > 1e-3
+    # Only the one-anchor object wrong: a ninth of the anchor mean, a third of the instance mean.
+    width = 9 if scale_subnet else 6
+    one_wrong = y_true[..., :width].copy()
+    one_wrong[0, 6] = y_pred[0, 6]
+    np.testing.assert_allclose(3.0 * float(by_instance(y_true, one_wrong)), 9.0 * float(by_anchor(y_true, one_wrong)),
+                               rtol=1e-5)
+    restored = TransformationLoss.from_config(json.loads(json.dumps(by_instance.get_config())))
+    assert restored.pose_weighting == "instance"
+    np.testing.assert_allclose(float(restored(y_true, y_pred)), float(by_instance(y_true, y_pred)), rtol=1e-6)
+
+
+def test_instance_weighting_tells_images_apart_and_each_anchor_alone_is_the_anchor_mean():
+    points, y_true, y_pred = grouped_instances(np.random.default_rng(17), False, [[4], [2]])
+    # The same pose in both images: still two objects, one per image.
+    y_true[1, :2, :-1] = y_true[0, 0, :-1]
+    loss = TransformationLoss(points, pose_weighting="instance")
+    expected = transformation_numpy(y_true, y_pred, points, False, pose_weighting="instance")
+    np.testing.assert_allclose(float(loss(y_true, y_pred)), expected, rtol=1e-4)
+    per_image = [transformation_numpy(y_true[i:i + 1], y_pred[i:i + 1], points, False) for i in range(2)]
+    np.testing.assert_allclose(expected, np.mean(per_image), rtol=1e-9)
+    # Every anchor its own object (random translations): both weightings agree.
+    points, y_true, y_pred = transformation_inputs(np.random.default_rng(18), False)
+    loss = TransformationLoss(points, pose_weighting="instance")
+    np.testing.assert_allclose(float(loss(y_true, y_pred)), float(TransformationLoss(points)(y_true, y_pred)),
+                               rtol=1e-6)
+    y_true[..., -1] = 0.0  # no positive anchor: 0, with finite gradients
+    prediction = tf.constant(y_pred)
+    with tf.GradientTape() as tape:
+        tape.watch(prediction)
+        value = loss(y_true, prediction)
+    assert float(value) == 0.0 and np.all(np.isfinite(tape.gradient(value, prediction).numpy()))
+    with pytest.raises(ValueError, match="pose_weighting \\('object'\\)"):
+        TransformationLoss(points, pose_weighting="object")
 
 
 def test_far_translation_starves_the_joint_rotation_gradient_but_not_the_disentangled_one():

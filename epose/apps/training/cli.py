@@ -23,7 +23,7 @@ from epose.apps.training.resume import resumed_arguments
 from epose.core.cli import InputError, check_output_folder, positive_float, positive_int, reading, share_options
 from epose.core.cli import parse_args as parse_shared_options
 from epose.core.config import (DEFAULT_LOSS_WEIGHTS, DEPTH_FORMS, IMAGENET_NOTOP_SHA256, ORIGINAL_LEARNING_RATE,
-                               POSE_LOSSES, ROTATION_PARAMETERS)
+                               POSE_LOSSES, POSE_WEIGHTINGS, ROTATION_PARAMETERS)
 from epose.core.outputs import INFERENCE_SCORE_THRESHOLD
 from generators.registry import (DATASET_USAGE, DATASETS, DatasetError, add_dataset_subcommands, check_dataset_path,
                                  dataset_entry)
@@ -150,6 +150,9 @@ def _epose_options(parser):
     parser.add_argument("--rotation-weight", type=positive_float, default=1.0,
                         help="factor of the rotation term against the translation term of --pose-loss "
                              "disentangled (default 1: a mm of either weighs the same; 10 for the built-in data)")
+    parser.add_argument("--pose-weighting", choices=POSE_WEIGHTINGS, default="anchor",
+                        help="anchor: the original's mean of the pose loss over positive anchors (an object near "
+                             "the camera covers more of them and weighs more); instance: every object alike")
 
 
 def _run_options(parser):

@@ -119,4 +119,5 @@ def compile_model(model, generator, args) -> None:
                   model_points=generator.get_all_3d_model_points_array_for_loss(),
                   symmetric_loss=args.symmetric_loss, volume_weight=args.volume_weight,
                   pose_loss=args.pose_loss,
-                  rotation_weight=args.rotation_weight, run_eagerly=bool(args.run_eagerly))
+                  rotation_weight=args.rotation_weight, pose_weighting=args.pose_weighting,
+                  run_eagerly=bool(args.run_eagerly))
