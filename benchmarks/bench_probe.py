@@ -78,13 +78,13 @@ def _parser():
 
 def _features(model, generator, image_size, num_rotation_parameters):
     """Per image with one object: (features (N, levels x width), true rotations (N, 3, 3), the head's rotations
-    (N, 3, 3), translations (N, 2, 3): the true one and the head's, dataset units).
+    (N, 3, 3), translations (N, 2, 3): the true one and the head's, dataset units, positive anchors (N,)).
 
     The features are read at the pyramid cell of the object's box centre; the head's rotation is the
     mean over the object's positive anchors of its prediction there (the rotation mean: the nearest
     rotation to the mean matrix).
     """
-    vectors, rotations, heads, translations = [], [], [], []
+    vectors, rotations, heads, translations, anchors = [], [], [], [], []
     for levels, images in single_object_images(model, generator, num_rotation_parameters):
         for n, image in enumerate(images):
             x0, y0, x1, y1 = image["box"]
@@ -98,7 +98,9 @@ def _features(model, generator, image_size, num_rotation_parameters):
             rotations.append(image["rotation"])
             heads.append(image["run_head"])
             translations.append((image["translation"], image["run_translation"]))
-    return np.array(vectors), np.array(rotations), np.array(heads), np.array(translations).reshape(-1, 2, 3)
+            anchors.append(len(image["positive"]))
+    return (np.array(vectors), np.array(rotations), np.array(heads), np.array(translations).reshape(-1, 2, 3),
+            np.array(anchors, np.int64))
 
 
 def head_errors(head, truth):
@@ -129,21 +131,21 @@ def run(argv=None) -> dict:
     train_args, model = load_run(args.weights, args.at)
     # The images as they are: each is read by its index, so the training split's shuffling does not matter.
     generators = create_generators(train_args, augment=False)
-    (train_x, train_r, train_head, train_t), (test_x, test_r, test_head, test_t) = (
+    (train_x, train_r, train_head, train_t, train_a), (test_x, test_r, test_head, test_t, test_a) = (
         _features(model, generators[split], train_args.image_size, ROTATION_PARAMETERS[train_args.rotation])
         for split in ("train", "validation"))
     figures = readout_errors(train_x, train_r, test_x, test_r, args.ridge)
     figures["head_test"], figures["head_spread_test"] = head_errors(test_head, test_r)
     figures["head_train"], figures["head_spread_train"] = head_errors(train_head, train_r)
-    figures["head_distribution"] = {"test": rotation_distribution(test_head, test_r),
-                                    "train": rotation_distribution(train_head, train_r)}
     return {"weights": str(args.weights), "at": args.at, "ridge": args.ridge, "train_images": len(train_x),
             "test_images": len(test_x), "feature_size": int(train_x.shape[1]),
             "rotation_error_deg": figures,
+            "head_rotation_distribution": {"test": rotation_distribution(test_head, test_r),
+                                           "train": rotation_distribution(train_head, train_r)},
             "translation_error": {"test": translation_errors(test_t[:, 0], test_t[:, 1]),
                                   "train": translation_errors(train_t[:, 0], train_t[:, 1])},
-            "depth_bands": {"test": depth_bands(test_t[:, 0], test_t[:, 1]),
-                            "train": depth_bands(train_t[:, 0], train_t[:, 1])},
+            "depth_bands": {"test": depth_bands(test_t[:, 0], test_t[:, 1], test_a),
+                            "train": depth_bands(train_t[:, 0], train_t[:, 1], train_a)},
             "json": args.json}
 
 
@@ -162,22 +164,25 @@ def rotation_distribution(head, truth):
             **{f"within_{mark}": float(np.mean(errors <= mark)) for mark in ROTATION_MARKS}}
 
 
-def depth_bands(truth, head):
+def depth_bands(truth, head, anchors):
     """The depth's error in each third of the images by their true depth (``DEPTH_BANDS``: near to far):
     per band its true depths' ``range`` (min, max), ``images``, mean absolute depth error ``z`` and
-    ``z_bias`` (predicted - true), dataset units. A head that shrinks every depth towards the near
+    ``z_bias`` (predicted - true), dataset units, and the median of the images' positive ``anchors``
+    (``anchors``: (N,), the weight of each image in a pose loss averaged over anchors). A head that shrinks every depth towards the near
     objects' (as a loss averaged over anchors, of which near objects have more, would) shows a bias
     that grows with the depth. Images without a positive anchor (NaN) are left out."""
     kept = np.isfinite(head).all(axis=1)
     depth, error = np.asarray(truth, np.float64)[kept, 2], (np.asarray(head, np.float64) - truth)[kept, 2]
+    anchors = np.asarray(anchors)[kept]
     order = np.argsort(depth, kind="stable")
     bands = {}
     for name, part in zip(DEPTH_BANDS, np.array_split(order, len(DEPTH_BANDS))):
         if len(part) == 0:
-            bands[name] = {"range": None, "images": 0, "z": None, "z_bias": None}
+            bands[name] = {"range": None, "images": 0, "z": None, "z_bias": None, "anchors": None}
             continue
         bands[name] = {"range": [float(depth[part].min()), float(depth[part].max())], "images": int(len(part)),
-                       "z": float(np.abs(error[part]).mean()), "z_bias": float(error[part].mean())}
+                       "z": float(np.abs(error[part]).mean()), "z_bias": float(error[part].mean()),
+                       "anchors": float(np.median(anchors[part]))}
     return bands
 
 
@@ -210,12 +215,12 @@ def main(argv=None):
         t = results["translation_error"][split]
         print(f"translation error {name} (dataset units): x {t['x']:.1f}, y {t['y']:.1f}, z {t['z']:.1f}, "
               f"distance {t['distance']:.1f}; depth bias {t['z_bias']:+.1f}, depth slope {t['depth_slope']:.2f}")
-        spread = errors["head_distribution"][split]
+        spread = results["head_rotation_distribution"][split]
         print(f"  rotation head {name}: median {spread['median']:.1f} deg; within "
               + ", ".join(f"{mark} deg {spread[f'within_{mark}']:.0%}" for mark in ROTATION_MARKS))
         print("  depth " + "; ".join(
             f"{band} ({values['range'][0]:.0f}-{values['range'][1]:.0f}): error {values['z']:.1f}, "
-            f"bias {values['z_bias']:+.1f}" for band, values in results["depth_bands"][split].items()
+            f"bias {values['z_bias']:+.1f}, {values['anchors']:.0f} positive anchors" for band, values in results["depth_bands"][split].items()
             if values["images"]))
     write_results(results, results.pop("json"))
     return 0

@@ -76,6 +76,10 @@ def test_a_tiny_run_gives_each_term_its_gradient_on_the_shared_layers(tmp_path, 
     assert all(0.0 <= value <= 180.0 for value in probe["rotation_error_deg"].values())
     assert set(probe["translation_error"]["train"]) == {"x", "y", "z", "distance", "z_bias", "depth_slope"}
     assert probe["translation_error"]["train"]["distance"] > 0
+    assert set(probe["head_rotation_distribution"]["test"]) == {"median", "within_10", "within_15", "within_30"}
+    bands = probe["depth_bands"]["train"]
+    assert [bands[name]["images"] for name in ("near", "middle", "far")] == [2, 2, 1]
+    assert all(bands[name]["anchors"] >= 1 for name in bands)
     assert "linear readout" in capsys.readouterr().out
 
     # A fresh head on the run's frozen features, the training images augmented.

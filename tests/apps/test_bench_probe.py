@@ -93,12 +93,16 @@ def test_depth_bands_split_the_images_in_thirds_by_true_depth_and_show_a_growing
     # A head that shrinks every depth towards 600 mm: no bias there, more the farther the object.
     head = np.column_stack([np.zeros(30), np.zeros(30), 600.0 + 0.8 * (depth - 600.0)])
     head = np.vstack([head, np.full((1, 3), np.nan)])
-    bands = depth_bands(np.vstack([truth, np.full((1, 3), 800.0)]), head)
+    anchors = np.round(40.0 * (400.0 / depth) ** 2).astype(int)  # as an object's area in the image
+    bands = depth_bands(np.vstack([truth, np.full((1, 3), 800.0)]), head, np.append(anchors, 0))
     assert [bands[name]["images"] for name in ("near", "middle", "far")] == [10, 10, 10]
     assert bands["near"]["range"][1] < bands["middle"]["range"][0] <= bands["middle"]["range"][1] < bands["far"]["range"][0]
     near = np.sort(depth)[:10]
     assert bands["near"]["z_bias"] == pytest.approx(np.mean(-0.2 * (near - 600.0)))
     assert bands["near"]["z"] == pytest.approx(np.mean(np.abs(0.2 * (near - 600.0))))
     assert bands["near"]["z_bias"] > bands["middle"]["z_bias"] > bands["far"]["z_bias"]
+    assert bands["near"]["anchors"] == np.median(anchors[np.argsort(depth)[:10]])
+    assert bands["near"]["anchors"] > 3 * bands["far"]["anchors"]
     # Fewer images than bands: the empty band says so rather than failing.
-    assert depth_bands(truth[:2], head[:2])["far"] == {"range": None, "images": 0, "z": None, "z_bias": None}
+    assert depth_bands(truth[:2], head[:2], anchors[:2])["far"] == {"range": None, "images": 0, "z": None,
+                                                                     "z_bias": None, "anchors": None}
