@@ -100,6 +100,8 @@ VARIANTS = {
     # more than a far one (python benchmark.py probe shows the depth's bias per depth): every object alike.
     "instance_weighting": dict(flags=["--loss-points", "mesh", "--pose-weighting", "instance"], paper=None,
                                what="the recipe with the pose loss averaged over object instances, not anchors"),
+    "cube_instance_weighting": dict(flags=["--loss-points", "cube", "--pose-weighting", "instance"], paper=None,
+                                    what="as cube, with the pose loss averaged over object instances, not anchors"),
     "no_6dof": dict(flags=["--loss-points", "mesh", "--no-6dof-augmentation"], paper=None,
                     what="the recipe without 6DoF augmentation"),
     "cube": dict(flags=["--loss-points", "cube"], paper=0.91,
