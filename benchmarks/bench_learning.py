@@ -32,7 +32,6 @@ import shutil
 import statistics
 import sys
 import tempfile
-import time
 
 from epose.apps.training.recipe import BUILT_IN_RECIPE, FULL_CIRCLE_DEFAULTS, recipe_flags, warmup_steps
 from epose.core.cli import check_output_file, check_output_folder
