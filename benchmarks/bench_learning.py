@@ -96,7 +96,7 @@ VARIANTS = {
     "anchor_depth": dict(flags=["--loss-points", "mesh", "--depth", "anchor"], paper=None,
                          what="the recipe, the translation head's depth a log-factor of its anchor's depth"),
     # The pose loss is a mean over positive anchors, of which an object near the camera has several times
-    # more than a far one (python benchmark.py probe shows the depth's bias per depth): every object alike.
+    # more than a far one (python benchmark.py probe counts them per depth): every object alike.
     "instance_weighting": dict(flags=["--loss-points", "mesh", "--pose-weighting", "instance"], paper=None,
                                what="the recipe with the pose loss averaged over object instances, not anchors"),
     "cube_instance_weighting": dict(flags=["--loss-points", "cube", "--pose-weighting", "instance"], paper=None,

@@ -168,9 +168,9 @@ def depth_bands(truth, head, anchors):
     """The depth's error in each third of the images by their true depth (``DEPTH_BANDS``: near to far):
     per band its true depths' ``range`` (min, max), ``images``, mean absolute depth error ``z`` and
     ``z_bias`` (predicted - true), dataset units, and the median of the images' positive ``anchors``
-    (``anchors``: (N,), the weight of each image in a pose loss averaged over anchors). A head that shrinks every depth towards the near
-    objects' (as a loss averaged over anchors, of which near objects have more, would) shows a bias
-    that grows with the depth. Images without a positive anchor (NaN) are left out."""
+    (``anchors``: (N,), the weight of each image in a pose loss averaged over anchors). A head that
+    shrinks every depth towards the near objects' shows a bias that grows with the depth. Images
+    without a positive anchor (NaN) are left out."""
     kept = np.isfinite(head).all(axis=1)
     depth, error = np.asarray(truth, np.float64)[kept, 2], (np.asarray(head, np.float64) - truth)[kept, 2]
     anchors = np.asarray(anchors)[kept]

@@ -289,8 +289,7 @@ class TransformationLoss(keras.losses.Loss):
     weighs the same. In the original's mean over anchors an object weighs by
     the anchors it covers, which grow with its area in the image: on the
     built-in data an object at 0.4-0.6 m has about seven times the positive
-    anchors of one at 1.0-1.2 m, and a head that underfits the depth shrinks
-    it towards the near objects'. An instance is the anchors of one image with
+    anchors of one at 1.0-1.2 m. An instance is the anchors of one image with
     the same true translation (two objects never share one).
 
     Args:
