@@ -218,10 +218,11 @@ def main(argv=None):
         spread = results["head_rotation_distribution"][split]
         print(f"  rotation head {name}: median {spread['median']:.1f} deg; within "
               + ", ".join(f"{mark} deg {spread[f'within_{mark}']:.0%}" for mark in ROTATION_MARKS))
+        bands = results["depth_bands"][split].items()
         print("  depth " + "; ".join(
             f"{band} ({values['range'][0]:.0f}-{values['range'][1]:.0f}): error {values['z']:.1f}, "
-            f"bias {values['z_bias']:+.1f}, {values['anchors']:.0f} positive anchors" for band, values in results["depth_bands"][split].items()
-            if values["images"]))
+            f"bias {values['z_bias']:+.1f}, {values['anchors']:.0f} positive anchors"
+            for band, values in bands if values["images"]))
     write_results(results, results.pop("json"))
     return 0
 

@@ -12,7 +12,8 @@ Three losses, one per training output of the model:
 Every loss returns one scalar per batch, normalised the way the original
 (keras-retinanet / EfficientPose) does: the focal and smooth L1 sums are
 divided by the number of positive anchors in the batch (at least 1), the
-transformation loss is the mean over positive anchors (0 when there are none).
+transformation loss is the mean over positive anchors (0 when there are none;
+``pose_weighting="instance"`` averages over object instances instead).
 Sample weights are therefore not meaningful for these losses.
 
 Under a ``tf.distribute`` strategy each loss also divides by the number of
@@ -259,8 +260,9 @@ class TransformationLoss(keras.losses.Loss):
       ADD-S (mean over target points of the distance to the nearest predicted
       point) for symmetric ones.
 
-    The loss is the mean over positive anchors, in the units of
-    ``model_points`` (mm), and 0 when the batch has no positive anchor.
+    The loss is the mean over positive anchors (by default; see
+    ``pose_weighting``), in the units of ``model_points`` (mm), and 0 when
+    the batch has no positive anchor.
 
     ``symmetric_loss="add_s_volume"`` adds, on symmetric instances only,
     ``volume_weight * r_true * mean_k |log(s_pred_k / s_true_k)|``, where

@@ -96,7 +96,8 @@ def test_depth_bands_split_the_images_in_thirds_by_true_depth_and_show_a_growing
     anchors = np.round(40.0 * (400.0 / depth) ** 2).astype(int)  # as an object's area in the image
     bands = depth_bands(np.vstack([truth, np.full((1, 3), 800.0)]), head, np.append(anchors, 0))
     assert [bands[name]["images"] for name in ("near", "middle", "far")] == [10, 10, 10]
-    assert bands["near"]["range"][1] < bands["middle"]["range"][0] <= bands["middle"]["range"][1] < bands["far"]["range"][0]
+    near_range, middle_range, far_range = (bands[name]["range"] for name in ("near", "middle", "far"))
+    assert near_range[1] < middle_range[0] <= middle_range[1] < far_range[0]
     near = np.sort(depth)[:10]
     assert bands["near"]["z_bias"] == pytest.approx(np.mean(-0.2 * (near - 600.0)))
     assert bands["near"]["z"] == pytest.approx(np.mean(np.abs(0.2 * (near - 600.0))))
