@@ -74,9 +74,13 @@ ONE_CLASS = SCALE + ["--one-class"]
 # "occlusion": every object in every image), flags after the dataset subcommand, the paper's ADD(-S)
 # (ePose, Table 1) and what it is.
 VARIANTS = {
-    "base": dict(flags=["--loss-points", "mesh"], paper=None,
-                 what="the recipe (6D rotation, disentangled pose loss, in-plane turn within +-30 degrees, "
-                      "rotation term weighed 10), mesh points in the loss"),
+    "base": dict(flags=[], paper=None,
+                 what="the recipe as train.py runs it on the built-in data (6D rotation, disentangled pose loss, "
+                      "in-plane turn within +-30 degrees, rotation term weighed 10, the 8 cube corners in the loss)"),
+    # The recipe with the original's loss points: the figures of docs/RESULTS.md measured with mesh
+    # points in the loss repeat with it.
+    "mesh": dict(flags=["--loss-points", "mesh"], paper=None,
+                 what="the recipe with the original's mesh points in the loss"),
     "joint": dict(flags=["--loss-points", "mesh", "--pose-loss", "joint"], paper=None,
                   what="the recipe with the original's joint point loss of the pose, mesh points in the loss"),
     # From random weights the translation term dominates the gradient on the shared layers
@@ -104,7 +108,8 @@ VARIANTS = {
     "no_6dof": dict(flags=["--loss-points", "mesh", "--no-6dof-augmentation"], paper=None,
                     what="the recipe without 6DoF augmentation"),
     "cube": dict(flags=["--loss-points", "cube"], paper=0.91,
-                 what="the recipe, the 8 cube corners in the loss (ePose)"),
+                 what="the recipe, the 8 cube corners in the loss (ePose; the same run as base, under "
+                      "the paper's name)"),
     "swapped": dict(flags=["--loss-points", "cube", "--loss-model-from", str(PARTNER[1])], paper=0.83,
                     data="swapped", what=f"the bunny trained with the {PARTNER[0]}'s cube corners in the loss"),
     "scale": dict(flags=SCALE, paper=0.83, what="the recipe with ePose's scale subnet (learned size)"),

@@ -106,6 +106,11 @@ def test_the_recipes_differ_in_the_in_plane_turn_and_the_rotation_weight_only(tm
     assert (current["rotation_augmentation"], current["rotation_weight"]) == (30.0, 10.0)
     assert (full_circle["rotation_augmentation"], full_circle["rotation_weight"]) == (None, 1.0)
     assert {k for k in current if current[k] != full_circle[k]} == {"rotation_augmentation", "rotation_weight"}
+    # base trains with the recipe's cube corners, as train.py does on the built-in data; mesh is it with
+    # the original's mesh points, and differs from it in nothing else.
+    mesh = parsed("mesh", "current")
+    assert current["loss_points"] == parsed("cube", "current")["loss_points"] == "cube"
+    assert {k for k in current if current[k] != mesh[k]} == {"loss_points"}
     # A variant's own value wins over the recipe's, and no flag is given twice.
     argv = bench_learning._argv(bench_learning.VARIANTS["rotation_30"], bench_learning.PROTOCOLS["cpu"], "/d", 0, 1, 1,
                                 "/r")

@@ -74,18 +74,21 @@ def test_the_built_in_data_trains_with_the_recipe_unless_an_option_is_given(tmp_
     assert built_in.lr == 5e-4 and built_in.batch_size == 2  # given: kept
     assert built_in.recipe == {k: v for k, v in BUILT_IN_RECIPE.items() if k not in ("lr", "batch_size")}
     assert (built_in.image_size, built_in.lr_schedule, built_in.no_freeze_bn) == (256, "cosine", True)
-    assert (built_in.rotation, built_in.object_id) == ("6d", 6)
+    assert (built_in.rotation, built_in.object_id, built_in.loss_points) == ("6d", 6, "cube")
     chosen = cli.parse_args(["linemod", "--object-id", "8"])
     assert chosen.object_id == 8 and "object_id" not in chosen.recipe
     with_folder = cli.parse_args(["linemod", str(tmp_path)])
     assert with_folder.recipe == {} and with_folder.image_size is None and with_folder.lr == 1e-4
     assert not with_folder.no_freeze_bn and with_folder.lr_schedule == "plateau"
     assert with_folder.rotation == "axis_angle" and with_folder.object_id is None
+    assert with_folder.loss_points == "mesh"
+    # Mesh points when asked for: a given option wins over the recipe's.
+    assert cli.parse_args(["--loss-points", "mesh", "linemod"]).loss_points == "mesh"
     # The subcommand's --object-id is not a top-level flag.
     assert recipe_flags(exclude=("image_size", "batch_size", "epochs")) == [
         "--lr", "0.001", "--lr-schedule", "cosine", "--no-freeze-bn", "--no-color-augmentation",
         "--rotation", "6d", "--pose-loss", "disentangled", "--rotation-augmentation", "30.0", "--rotation-weight",
-        "10.0"]
+        "10.0", "--loss-points", "cube"]
     # A given joint loss has no rotation term to weigh: the recipe leaves the weight at 1.
     joint = cli.parse_args(["--pose-loss", "joint", "linemod"])
     assert joint.rotation_weight == 1.0 and "rotation_weight" not in joint.recipe

@@ -34,6 +34,10 @@ BUILT_IN_RECIPE = {
     # learned it (docs/RESULTS.md).
     "rotation_augmentation": 30.0,
     "rotation_weight": 10.0,
+    # The 8 corners of the object's bounding cube in the point loss (ePose), not the original's mesh
+    # points: with them the rotation learns sooner from random weights (docs/RESULTS.md), and a
+    # user's own object needs only its size, not a mesh.
+    "loss_points": "cube",
     # The bunny, an asymmetric shape: the built-in object in the driller's slot (8),
     # a 2x2 lego brick, looks the same after a quarter turn about its studs, so its
     # pose is defined only up to that turn (it is scored with ADD-S).
