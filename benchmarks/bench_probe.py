@@ -78,14 +78,16 @@ def _parser():
 
 def _features(model, generator, image_size, num_rotation_parameters):
     """Per image with one object: (features (N, levels x width), true rotations (N, 3, 3), the head's rotations
-    (N, 3, 3), translations (N, 2, 3): the true one and the head's, dataset units, positive anchors (N,)).
+    (N, 3, 3), translations (N, 2, 3): the true one and the head's, dataset units, positive anchors (N,),
+    the pyramid level that holds most of them (N,): 0 for P3 to 4 for P7, -1 without one).
 
     The features are read at the pyramid cell of the object's box centre; the head's rotation is the
     mean over the object's positive anchors of its prediction there (the rotation mean: the nearest
     rotation to the mean matrix).
     """
-    vectors, rotations, heads, translations, anchors = [], [], [], [], []
+    vectors, rotations, heads, translations, anchors, main_levels = [], [], [], [], [], []
     for levels, images in single_object_images(model, generator, num_rotation_parameters):
+        edges = level_edges([level.shape[1:3] for level in levels], len(images[0]["targets"]))
         for n, image in enumerate(images):
             x0, y0, x1, y1 = image["box"]
             cx, cy = (x0 + x1) / 2.0, (y0 + y1) / 2.0
@@ -99,8 +101,26 @@ def _features(model, generator, image_size, num_rotation_parameters):
             heads.append(image["run_head"])
             translations.append((image["translation"], image["run_translation"]))
             anchors.append(len(image["positive"]))
+            main_levels.append(main_level(image["positive"], edges))
     return (np.array(vectors), np.array(rotations), np.array(heads), np.array(translations).reshape(-1, 2, 3),
-            np.array(anchors, np.int64))
+            np.array(anchors, np.int64), np.array(main_levels, np.int64))
+
+
+def level_edges(shapes, num_anchors):
+    """(levels + 1,) first anchor index of each pyramid level, then ``num_anchors``: the anchors run level by
+    level, each level's (H, W) cells row by row, the same number of anchors at every cell."""
+    cells = [int(h) * int(w) for h, w in shapes]
+    if num_anchors % sum(cells):
+        raise ValueError(f"{num_anchors} anchors do not divide into the {sum(cells)} cells of levels {shapes}")
+    return np.cumsum([0] + [c * (num_anchors // sum(cells)) for c in cells])
+
+
+def main_level(positive, edges):
+    """The level (0 for the first) holding most of the ``positive`` anchor indices (the lower level on a tie),
+    -1 for none."""
+    if len(positive) == 0:
+        return -1
+    return int(np.argmax(np.bincount(np.searchsorted(edges, positive, side="right") - 1, minlength=len(edges) - 1)))
 
 
 def head_errors(head, truth):
@@ -131,7 +151,7 @@ def run(argv=None) -> dict:
     train_args, model = load_run(args.weights, args.at)
     # The images as they are: each is read by its index, so the training split's shuffling does not matter.
     generators = create_generators(train_args, augment=False)
-    (train_x, train_r, train_head, train_t, train_a), (test_x, test_r, test_head, test_t, test_a) = (
+    (train_x, train_r, train_head, train_t, train_a, train_l), (test_x, test_r, test_head, test_t, test_a, test_l) = (
         _features(model, generators[split], train_args.image_size, ROTATION_PARAMETERS[train_args.rotation])
         for split in ("train", "validation"))
     figures = readout_errors(train_x, train_r, test_x, test_r, args.ridge)
@@ -146,6 +166,8 @@ def run(argv=None) -> dict:
                                   "train": translation_errors(train_t[:, 0], train_t[:, 1])},
             "depth_bands": {"test": depth_bands(test_t[:, 0], test_t[:, 1], test_a),
                             "train": depth_bands(train_t[:, 0], train_t[:, 1], train_a)},
+            "depth_levels": {"test": depth_levels(test_t[:, 0], test_t[:, 1], test_l),
+                             "train": depth_levels(train_t[:, 0], train_t[:, 1], train_l)},
             "json": args.json}
 
 
@@ -186,6 +208,22 @@ def depth_bands(truth, head, anchors):
     return bands
 
 
+def depth_levels(truth, head, levels):
+    """The depth's error by the pyramid level that holds most of an image's positive anchors (``levels``:
+    (N,), 0 for P3, -1 without one): per level present (``"P3"``, ...) its ``images``, true depths'
+    ``range`` (min, max), mean absolute depth error ``z`` and ``z_bias`` (predicted - true), dataset
+    units. A head shared by the levels that told depth from the level would have a bias per level."""
+    levels = np.asarray(levels)
+    kept = np.isfinite(head).all(axis=1) & (levels >= 0)
+    depth, error = np.asarray(truth, np.float64)[kept, 2], (np.asarray(head, np.float64) - truth)[kept, 2]
+    levels = levels[kept]
+    return {f"P{level + 3}": {"images": int(np.sum(levels == level)),
+                              "range": [float(depth[levels == level].min()), float(depth[levels == level].max())],
+                              "z": float(np.abs(error[levels == level]).mean()),
+                              "z_bias": float(error[levels == level].mean())}
+            for level in np.unique(levels)}
+
+
 def translation_errors(truth, head):
     """The head's translation error against ``truth`` ((N, 3) each, camera frame, dataset units), images
     without a positive anchor (NaN) left out: the mean absolute error per axis (``x``, ``y``, ``z``), the
@@ -223,6 +261,10 @@ def main(argv=None):
             f"{band} ({values['range'][0]:.0f}-{values['range'][1]:.0f}): error {values['z']:.1f}, "
             f"bias {values['z_bias']:+.1f}, {values['anchors']:.0f} positive anchors"
             for band, values in bands if values["images"]))
+        print("  depth by the pyramid level of most positive anchors: " + "; ".join(
+            f"{level} {values['images']} images ({values['range'][0]:.0f}-{values['range'][1]:.0f}): "
+            f"error {values['z']:.1f}, bias {values['z_bias']:+.1f}"
+            for level, values in results["depth_levels"][split].items()))
     write_results(results, results.pop("json"))
     return 0
 

@@ -80,6 +80,7 @@ def test_a_tiny_run_gives_each_term_its_gradient_on_the_shared_layers(tmp_path, 
     bands = probe["depth_bands"]["train"]
     assert [bands[name]["images"] for name in ("near", "middle", "far")] == [2, 2, 1]
     assert all(bands[name]["anchors"] >= 1 for name in bands)
+    assert sum(level["images"] for level in probe["depth_levels"]["train"].values()) == 5
     assert "linear readout" in capsys.readouterr().out
 
     # A fresh head on the run's frozen features, the training images augmented.
