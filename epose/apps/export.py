@@ -22,9 +22,7 @@ import sys
 
 from epose.apps.calibration import DEFAULT_CALIBRATION_IMAGES, calibration_batches
 from epose.apps.export_format import DEFAULT_NMS, EXTENSIONS, FORMATS, NMS_MODES, PRECISION_FORMATS, PRECISIONS
-from epose.apps.export_graph import export_metadata, group_norm_specs, serving_graph
 from epose.apps.export_openvino import DEFAULT_GRAPH_FORM, GRAPH_FORMS, check_precision
-from epose.apps.export_writers import clear_leftovers, write_onnx, write_openvino, write_savedmodel, write_tflite
 from epose.apps.cli_contract import run_cli
 from epose.apps.predictor import load_keras, add_model_arguments
 from epose.apps.runs import BadInput, class_names, object_cubes
@@ -88,6 +86,11 @@ def export_model(model, fmt, output, nms=None, batch_size=None, precision="f32",
             ``nms="graph"``, bf16 on a CPU without it, int8 without calibration.
         epose.core.files.OutputLocked: another live process writes ``output``.
     """
+    # The graph and the writers load TensorFlow: imported here, so that the command line is checked
+    # (and -h answers) without it.
+    from epose.apps.export_graph import export_metadata, group_norm_specs, serving_graph
+    from epose.apps.export_writers import write_onnx, write_openvino, write_savedmodel, write_tflite
+
     nms = _check_modes(fmt, nms, precision, graph_form)
     check_precision(precision)
     if fmt == "tflite":
@@ -188,6 +191,8 @@ def _export(args) -> int:
             raise BadInput(f"--output {args.output}: a {args.format} export is a {ending} file; "
                            f"name it {pathlib.Path(args.output).with_suffix(ending)}")
         check_output_file(args.output, "--output", example=f"model{ending}")
+    from epose.apps.export_writers import clear_leftovers
+
     # What killed exports of --output left, and whether a live one writes it (OutputLocked: exit 2).
     clear_leftovers(args.format, args.output)
     with reading(f"--weights {args.weights}", "give a complete weights file or run folder"):

@@ -29,7 +29,9 @@ TENSORFLOW_FREE = ("generators.linemod", "generators.occlusion", "generators.kit
                    # train.py checks its command line before it imports TensorFlow.
                    "epose.apps.training.cli", "epose.apps.training.resume", "epose.apps.training.entry",
                    # A long benchmark checks its options (and answers -h) before it loads Keras.
-                   "benchmarks.bench_learning", "benchmarks.bench_probe")
+                   "benchmarks.bench_learning", "benchmarks.bench_probe",
+                   # The package's public names load on first use; the export checks its options first.
+                   "efficientpose", "efficientpose.export")
 
 
 @pytest.fixture(scope="module")
