@@ -9,39 +9,33 @@ Public API:
     load_weights(model, path, skip_mismatch=False) -> LoadReport
 """
 
-import importlib as _importlib
 import os as _os
 
 _os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
-# The public names by the module that defines them. They are imported on first use, so that
-# ``python -m efficientpose.export -h`` and code that needs only the configuration do not load
-# TensorFlow.
-_DEFINED_IN = {
-    "PHI_TABLE": "epose.core.config",
-    "ModelConfig": "epose.core.config",
-    "PREDICTION_OUTPUTS": "epose.core.outputs",
-    "TRAINING_OUTPUTS": "epose.core.outputs",
-    "camera_parameters": "epose.core.preprocessing",
-    "preprocess_image": "epose.core.preprocessing",
-    "EfficientPose": "efficientpose.model",
-    "EfficientPoseModel": "efficientpose.model",
-    "build_efficientpose": "efficientpose.model",
-    "build_from_config": "efficientpose.model",
-    "load_weights": "efficientpose.weights",
-}
+from epose.core.config import PHI_TABLE, ModelConfig  # noqa: E402
+from epose.core.outputs import PREDICTION_OUTPUTS, TRAINING_OUTPUTS  # noqa: E402
+from epose.core.preprocessing import camera_parameters, preprocess_image  # noqa: E402
+
+_MODEL_NAMES = ("EfficientPose", "EfficientPoseModel", "build_efficientpose", "build_from_config")
 
 
 def __getattr__(name):
-    if name not in _DEFINED_IN:
-        raise AttributeError(f"module 'efficientpose' has no attribute {name!r}")
-    value = getattr(_importlib.import_module(_DEFINED_IN[name]), name)
-    globals()[name] = value
-    return value
+    # The model's names load TensorFlow: imported on first use, so that ``python -m efficientpose.export -h``
+    # and code that needs only the configuration do not load it.
+    if name in _MODEL_NAMES:
+        from efficientpose import model
+
+        return getattr(model, name)
+    if name == "load_weights":
+        from efficientpose.weights import load_weights
+
+        return load_weights
+    raise AttributeError(f"module 'efficientpose' has no attribute {name!r}")
 
 
 def __dir__():
-    return sorted(set(globals()) | set(_DEFINED_IN))
+    return sorted(set(globals()) | set(__all__))
 
 
 __all__ = [
