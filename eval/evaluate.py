@@ -25,7 +25,7 @@ from epose.core.outputs import EVALUATION_SCORE_THRESHOLD, MAX_DETECTIONS
 from eval import metrics
 from eval.aggregate import ClassMatches, Thresholds, aggregate, size_errors
 from eval.detections import Detections, filtered_model, interpret_outputs, predict, select_detections
-from eval.generator_view import Annotations, GeneratorView, read_annotations
+from eval.generator_view import Annotations, GeneratorView
 from eval.matching import match_detections
 from eval.plots import draw_poses, plot_accuracy_curves
 from eval.report import write_report
@@ -154,7 +154,7 @@ def image_detections(prediction_model, generator, view=None, score_threshold=EVA
         start = time.perf_counter()
         image, scale = view.preprocess(raw_image)
         outputs = interpret_outputs(predict(model, image, view.camera_input(camera_matrix, scale)))
-        detections = select_detections(outputs, scale, score_threshold, max_detections)
+        detections = view.detections(select_detections(outputs, scale, score_threshold, max_detections))
         yield index, raw_image, camera_matrix, detections, time.perf_counter() - start
     if count and len(unreadable) == count:
         raise OSError(f"none of the {count} evaluated images can be read (e.g. {next(iter(unreadable.values()))})")
@@ -228,7 +228,7 @@ def evaluate(prediction_model, generator, score_threshold=EVALUATION_SCORE_THRES
     for index, raw_image, camera_matrix, detections, seconds in image_detections(
             model, generator, view, score_threshold, max_detections, num_images, filtered=True,
             unreadable=unreadable):
-        gt = read_annotations(generator.load_annotations(index), view.points, index)
+        gt = view.annotations(generator.load_annotations(index), index)
         view.note_annotation_flags(gt)
         for hook in per_image:
             hook(index, detections, seconds)

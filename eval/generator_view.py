@@ -12,7 +12,7 @@ fallback is used (see ``GeneratorView``).
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Mapping
 
 import numpy as np
@@ -62,6 +62,7 @@ class GeneratorView:
         self.labels = [label for label in range(int(generator.num_classes()))
                        if not callable(has_label) or has_label(label)]
         self.points = self._points_dict()
+        self.prior_factors = self._prior_factors()
         self.diameters = self._diameters()
         self.cubes = self._cubes()
         self.names = {label: self._name(label) for label in self.labels}
@@ -92,6 +93,43 @@ class GeneratorView:
                 )
             points[label] = metrics._as_points(table[label], f"3D points of class {label}")
         return points
+
+    def _prior_factors(self):
+        """{label: (3,) the class prior's extent / the evaluated points' extent}, for the classes where they
+        differ: a class trained with another object's cube as its prior (``loss_model_from``). The
+        instance scales and the predicted scales are factors of the prior; ``to_point_factors`` makes
+        them factors of the points that ADD scores."""
+        method = self._method("get_class_priors")
+        if method is None:
+            return {}
+        priors = np.asarray(method(), dtype=np.float64).reshape(-1, 3)
+        factors = {}
+        for label in self.labels:
+            extent = np.ptp(self.points[label], axis=0)
+            if label < len(priors) and np.all(extent > 0) and not np.allclose(priors[label], extent, rtol=1e-6):
+                factors[label] = priors[label] / extent
+        return factors
+
+    def to_point_factors(self, labels, factors):
+        """(N, 3) per-axis factors of the class priors of ``labels`` (N,) -> factors of ``points``; None stays
+        None, and so do the factors of classes whose prior is their points' extent."""
+        if factors is None or not self.prior_factors:
+            return factors
+        factors = np.array(factors, dtype=np.float64).reshape(-1, 3)
+        for k, label in enumerate(np.asarray(labels).reshape(-1)):
+            factors[k] = factors[k] * self.prior_factors.get(int(label), 1.0)
+        return factors
+
+    def annotations(self, annotations, image_index=None) -> "Annotations":
+        """``read_annotations`` of one image, its instance scales as factors of ``points``."""
+        gt = read_annotations(annotations, self.points, image_index)
+        return replace(gt, scales=self.to_point_factors(gt.labels, gt.scales)) if self.prior_factors else gt
+
+    def detections(self, detections):
+        """Detections with their predicted scales as factors of ``points`` (``to_point_factors``)."""
+        if not self.prior_factors or detections.scalings is None:
+            return detections
+        return replace(detections, scalings=self.to_point_factors(detections.labels, detections.scalings))
 
     def _diameters(self):
         table = {}
@@ -197,7 +235,8 @@ class Annotations:
         boxes: (N, 4) x1, y1, x2, y2 in original-image pixels.
         axis_angle: (N, 3) rotations in radians.
         translations: (N, 3) dataset units, camera frame.
-        scales: (N, 3) per-axis factors of the class prior, or None.
+        scales: (N, 3) per-axis factors of the class prior (of the evaluated points after
+            ``GeneratorView.annotations``), or None.
         symmetric_flags: (N,) bool from the original's layout, or None.
     """
 

@@ -19,7 +19,7 @@ from epose.core import drawing, geometry
 from epose.core.files import write_atomically
 from epose.core.outputs import EVALUATION_SCORE_THRESHOLD
 from eval.detections import Detections, filtered_model, interpret_outputs, predict, select_detections
-from eval.generator_view import Annotations, GeneratorView, read_annotations
+from eval.generator_view import Annotations, GeneratorView
 
 # BGR colours of the drawn poses (the charts use matplotlib's colour cycle).
 GT_COLOR = (0, 200, 0)
@@ -87,10 +87,11 @@ def draw_examples(prediction_model, generator, indices, score_threshold=EVALUATI
     for index in indices:
         raw_image = np.asarray(generator.load_image(index))
         camera_matrix = np.asarray(generator.load_camera_matrix(index), dtype=np.float64)
-        gt = read_annotations(generator.load_annotations(index), view.points, index)
+        gt = view.annotations(generator.load_annotations(index), index)
         image, scale = view.preprocess(raw_image)
         outputs = interpret_outputs(predict(model, image, view.camera_input(camera_matrix, scale)))
-        detections = select_detections(outputs, scale, score_threshold, max_detections=max(1, len(gt.labels)))
+        detections = view.detections(select_detections(outputs, scale, score_threshold,
+                                                       max_detections=max(1, len(gt.labels))))
         picture = draw_poses(raw_image, camera_matrix, gt, detections, view.cubes, view.names)
         side = max(picture.shape[:2])
         if max_side is not None and side > max_side:

@@ -177,6 +177,10 @@ def test_loss_points_mesh_cube_and_swap(dataset):
     np.testing.assert_allclose(swap.get_all_3d_model_points_array_for_loss()[0], swap.object_models[1].cube)
     np.testing.assert_allclose(swap.get_class_priors()[0], fixture.object_size(1))
     np.testing.assert_allclose(swap.load_annotations(0)["scales"][0], fixture.object_size(10) / fixture.object_size(1))
+    # The evaluation scores object 10's own mesh: its instance scales become factors of that mesh, 1.
+    from eval.generator_view import GeneratorView
+
+    np.testing.assert_allclose(GeneratorView(swap).annotations(swap.load_annotations(0)).scales, 1.0, rtol=1e-6)
     mesh_swap = LinemodGenerator(root, 10, image_size=128, loss_model_from=1)
     np.testing.assert_allclose(mesh_swap.get_all_3d_model_points_array_for_loss(), pts_of(dense))
     with pytest.raises(ValueError, match="loss_model_from=4"):

@@ -217,3 +217,31 @@ def test_the_plot_is_a_whole_png_and_a_failed_write_keeps_the_old_one(detector, 
     with pytest.raises(OSError, match="disk full"):
         evaluate(detector, OneImageGenerator(), symmetric_classes=[], plot_path=path)
     assert path.read_bytes() == written and sorted(p.name for p in tmp_path.iterdir()) == ["accuracy.png"]
+
+
+class PartnerPriorGenerator(OneImageGenerator):
+    """The cube trained with another object's cube as its class prior (the swap experiment): the instance
+    scales are the cube's size over that prior, not 1."""
+
+    PRIOR = np.array([80.0, 20.0, 40.0])
+
+    def load_annotations(self, index):
+        return dict(super().load_annotations(index), scales=(np.full(3, 40.0) / self.PRIOR)[None])
+
+    def get_class_priors(self):
+        return self.PRIOR[None]
+
+
+def test_instance_scales_of_another_objects_prior_score_the_objects_own_points(detector):
+    view = GeneratorView(PartnerPriorGenerator())
+    np.testing.assert_allclose(view.prior_factors[0], [2.0, 0.5, 1.0])
+    gt = view.annotations(PartnerPriorGenerator().load_annotations(0))
+    np.testing.assert_allclose(gt.scales, [[1.0, 1.0, 1.0]])  # factors of the points ADD scores
+    # The true pose, detected at 0.3: no error, as without any prior.
+    result = evaluate(detector, PartnerPriorGenerator())
+    assert result["overall"]["ADD"] == 1.0 and result["overall"]["mean_ADD_error"] == pytest.approx(0.0, abs=1e-9)
+    # A prior equal to the points' extent leaves every factor as it is.
+    same = PartnerPriorGenerator()
+    same.PRIOR = np.full(3, 40.0)
+    assert GeneratorView(same).prior_factors == {}
+    assert GeneratorView(same).to_point_factors([0], np.array([[1.5, 1.0, 1.0]])).tolist() == [[1.5, 1.0, 1.0]]
