@@ -106,7 +106,8 @@ class GeneratorView:
         factors = {}
         for label in self.labels:
             extent = np.ptp(self.points[label], axis=0)
-            if label < len(priors) and np.all(extent > 0) and not np.allclose(priors[label], extent, rtol=1e-6):
+            # A dataset's models_info gives a mesh's extent rounded: within 1 % it is the points' own.
+            if label < len(priors) and np.all(extent > 0) and not np.allclose(priors[label], extent, rtol=0.01):
                 factors[label] = priors[label] / extent
         return factors
 
