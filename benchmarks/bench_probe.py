@@ -86,8 +86,8 @@ def _features(model, generator, image_size, num_rotation_parameters):
     rotation to the mean matrix).
     """
     vectors, rotations, heads, translations, anchors, main_levels = [], [], [], [], [], []
+    levels_of = anchor_levels(generator.translation_anchors)
     for levels, images in single_object_images(model, generator, num_rotation_parameters):
-        edges = level_edges([level.shape[1:3] for level in levels], len(images[0]["targets"]))
         for n, image in enumerate(images):
             x0, y0, x1, y1 = image["box"]
             cx, cy = (x0 + x1) / 2.0, (y0 + y1) / 2.0
@@ -101,26 +101,23 @@ def _features(model, generator, image_size, num_rotation_parameters):
             heads.append(image["run_head"])
             translations.append((image["translation"], image["run_translation"]))
             anchors.append(len(image["positive"]))
-            main_levels.append(main_level(image["positive"], edges))
+            main_levels.append(main_level(image["positive"], levels_of))
     return (np.array(vectors), np.array(rotations), np.array(heads), np.array(translations).reshape(-1, 2, 3),
             np.array(anchors, np.int64), np.array(main_levels, np.int64))
 
 
-def level_edges(shapes, num_anchors):
-    """(levels + 1,) first anchor index of each pyramid level, then ``num_anchors``: the anchors run level by
-    level, each level's (H, W) cells row by row, the same number of anchors at every cell."""
-    cells = [int(h) * int(w) for h, w in shapes]
-    if num_anchors % sum(cells):
-        raise ValueError(f"{num_anchors} anchors do not divide into the {sum(cells)} cells of levels {shapes}")
-    return np.cumsum([0] + [c * (num_anchors // sum(cells)) for c in cells])
+def anchor_levels(translation_anchors):
+    """(A,) pyramid level of each anchor, 0 for the finest (P3), from the generator's (A, 3) translation
+    anchors (x, y, stride): the rank of its stride."""
+    return np.unique(np.asarray(translation_anchors)[:, 2], return_inverse=True)[1].reshape(-1)
 
 
-def main_level(positive, edges):
-    """The level (0 for the first) holding most of the ``positive`` anchor indices (the lower level on a tie),
-    -1 for none."""
+def main_level(positive, levels):
+    """The level (0 for the first) of most of the ``positive`` anchor indices (the lower level on a tie), from
+    each anchor's level ``levels`` (A,); -1 for none."""
     if len(positive) == 0:
         return -1
-    return int(np.argmax(np.bincount(np.searchsorted(edges, positive, side="right") - 1, minlength=len(edges) - 1)))
+    return int(np.argmax(np.bincount(np.asarray(levels)[positive])))
 
 
 def head_errors(head, truth):
@@ -186,6 +183,20 @@ def rotation_distribution(head, truth):
             **{f"within_{mark}": float(np.mean(errors <= mark)) for mark in ROTATION_MARKS}}
 
 
+def _depth_errors(truth, head, kept=True):
+    """(kept (N,) bool, true depths, depth errors predicted - true) of the images with a prediction (not NaN)
+    and ``kept``."""
+    kept = np.isfinite(head).all(axis=1) & kept
+    return kept, np.asarray(truth, np.float64)[kept, 2], (np.asarray(head, np.float64) - truth)[kept, 2]
+
+
+def _depth_group(depth, error, part):
+    """A group of images' true depths' ``range`` (min, max), ``images``, mean absolute depth error ``z`` and
+    ``z_bias``; ``part`` indexes ``depth`` and ``error``."""
+    return {"range": [float(depth[part].min()), float(depth[part].max())], "images": int(np.size(depth[part])),
+            "z": float(np.abs(error[part]).mean()), "z_bias": float(error[part].mean())}
+
+
 def depth_bands(truth, head, anchors):
     """The depth's error in each third of the images by their true depth (``DEPTH_BANDS``: near to far):
     per band its true depths' ``range`` (min, max), ``images``, mean absolute depth error ``z`` and
@@ -193,8 +204,7 @@ def depth_bands(truth, head, anchors):
     (``anchors``: (N,), the weight of each image in a pose loss averaged over anchors). A head that
     shrinks every depth towards the near objects' shows a bias that grows with the depth. Images
     without a positive anchor (NaN) are left out."""
-    kept = np.isfinite(head).all(axis=1)
-    depth, error = np.asarray(truth, np.float64)[kept, 2], (np.asarray(head, np.float64) - truth)[kept, 2]
+    kept, depth, error = _depth_errors(truth, head)
     anchors = np.asarray(anchors)[kept]
     order = np.argsort(depth, kind="stable")
     bands = {}
@@ -202,9 +212,7 @@ def depth_bands(truth, head, anchors):
         if len(part) == 0:
             bands[name] = {"range": None, "images": 0, "z": None, "z_bias": None, "anchors": None}
             continue
-        bands[name] = {"range": [float(depth[part].min()), float(depth[part].max())], "images": int(len(part)),
-                       "z": float(np.abs(error[part]).mean()), "z_bias": float(error[part].mean()),
-                       "anchors": float(np.median(anchors[part]))}
+        bands[name] = dict(_depth_group(depth, error, part), anchors=float(np.median(anchors[part])))
     return bands
 
 
@@ -214,14 +222,9 @@ def depth_levels(truth, head, levels):
     ``range`` (min, max), mean absolute depth error ``z`` and ``z_bias`` (predicted - true), dataset
     units. A head shared by the levels that told depth from the level would have a bias per level."""
     levels = np.asarray(levels)
-    kept = np.isfinite(head).all(axis=1) & (levels >= 0)
-    depth, error = np.asarray(truth, np.float64)[kept, 2], (np.asarray(head, np.float64) - truth)[kept, 2]
+    kept, depth, error = _depth_errors(truth, head, levels >= 0)
     levels = levels[kept]
-    return {f"P{level + 3}": {"images": int(np.sum(levels == level)),
-                              "range": [float(depth[levels == level].min()), float(depth[levels == level].max())],
-                              "z": float(np.abs(error[levels == level]).mean()),
-                              "z_bias": float(error[levels == level].mean())}
-            for level in np.unique(levels)}
+    return {f"P{level + 3}": _depth_group(depth, error, levels == level) for level in np.unique(levels)}
 
 
 def translation_errors(truth, head):

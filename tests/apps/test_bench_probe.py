@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from benchmarks.bench_probe import (depth_bands, depth_levels, head_errors, level_edges, main_level, nearest_rotations,
-                                    readout_errors, ridge_readout, rotation_distribution, translation_errors)
+from benchmarks.bench_probe import (anchor_levels, depth_bands, depth_levels, head_errors, main_level,
+                                    nearest_rotations, readout_errors, ridge_readout, rotation_distribution, translation_errors)
 
 
 def test_nearest_rotations_are_rotations_and_keep_a_rotation():
@@ -110,13 +110,14 @@ def test_depth_bands_split_the_images_in_thirds_by_true_depth_and_show_a_growing
 
 
 def test_anchors_are_told_to_their_level_and_the_depth_error_is_split_by_level():
-    # Two levels of 4x4 and 2x2 cells, 3 anchors a cell: P3 holds anchors 0-47, P4 48-59.
-    edges = level_edges([(4, 4), (2, 2)], 60)
-    assert list(edges) == [0, 48, 60]
-    assert main_level(np.array([47, 48, 49]), edges) == 1 and main_level(np.array([0, 59]), edges) == 0
-    assert main_level(np.array([], np.int64), edges) == -1
-    with pytest.raises(ValueError, match="do not divide"):
-        level_edges([(4, 4), (2, 2)], 61)
+    # A 32 px input cut to strides 8 and 16: 4x4 and 2x2 cells of 9 anchors, P3 holds anchors 0-143, P4 144-179.
+    from epose.core.anchors import anchors_for_shape
+
+    _, translation_anchors = anchors_for_shape((32, 32), pyramid_levels=(3, 4))
+    levels = anchor_levels(translation_anchors)
+    assert levels.tolist() == [0] * 144 + [1] * 36
+    assert main_level(np.array([143, 144, 145]), levels) == 1 and main_level(np.array([0, 179]), levels) == 0
+    assert main_level(np.array([], np.int64), levels) == -1
     truth = np.column_stack([np.zeros(5), np.zeros(5), [500.0, 900.0, 1100.0, 450.0, 700.0]])
     head = truth + np.array([[0, 0, -50.0], [0, 0, -90.0], [0, 0, -110.0], [0, 0, 10.0], [np.nan] * 3])
     by_level = depth_levels(truth, head, np.array([0, 0, 0, 1, 1]))
