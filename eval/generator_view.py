@@ -124,12 +124,10 @@ class GeneratorView:
     def annotations(self, annotations, image_index=None) -> "Annotations":
         """``read_annotations`` of one image, its instance scales as factors of ``points``."""
         gt = read_annotations(annotations, self.points, image_index)
-        return replace(gt, scales=self.to_point_factors(gt.labels, gt.scales)) if self.prior_factors else gt
+        return replace(gt, scales=self.to_point_factors(gt.labels, gt.scales))
 
     def detections(self, detections):
         """Detections with their predicted scales as factors of ``points`` (``to_point_factors``)."""
-        if not self.prior_factors or detections.scalings is None:
-            return detections
         return replace(detections, scalings=self.to_point_factors(detections.labels, detections.scalings))
 
     def _diameters(self):
