@@ -25,7 +25,7 @@ from epose.apps.export_format import DEFAULT_NMS, EXTENSIONS, FORMATS, NMS_MODES
 from epose.apps.export_openvino import DEFAULT_GRAPH_FORM, GRAPH_FORMS, check_precision
 from epose.apps.cli_contract import run_cli
 from epose.apps.predictor import load_keras, add_model_arguments
-from epose.apps.runs import BadInput, class_names, object_cubes
+from epose.apps.runs import BadInput, class_names, class_priors, object_cubes
 from epose.core.cli import check_output_file, check_output_folder, positive_int, reading
 
 
@@ -56,7 +56,7 @@ def _check_modes(fmt, nms, precision="f32", graph_form=DEFAULT_GRAPH_FORM):
 
 
 def export_model(model, fmt, output, nms=None, batch_size=None, precision="f32", calibration=None,
-                 class_names=None, graph_form=DEFAULT_GRAPH_FORM, int8_ignore=(), cubes=None):
+                 class_names=None, graph_form=DEFAULT_GRAPH_FORM, int8_ignore=(), cubes=None, priors=None):
     """Exports a prediction model, replacing an existing export at ``output`` only once the new one is complete.
 
     The writer holds ``output``'s lock while it works and first clears what
@@ -79,6 +79,8 @@ def export_model(model, fmt, output, nms=None, batch_size=None, precision="f32",
         int8_ignore: int8 only: node-name patterns left in float.
         cubes: {class id: (8, 3) cube corners, dataset units} stored with the export
             (``inference.py`` draws them), or None.
+        priors: {class id: (3,) size a predicted scale multiplies, dataset units} stored with the
+            export (``epose.apps.runs.class_priors``), or None.
     Returns:
         pathlib.Path of the export.
     Raises:
@@ -97,7 +99,7 @@ def export_model(model, fmt, output, nms=None, batch_size=None, precision="f32",
         batch_size = 1
     output = pathlib.Path(output)
     graph = serving_graph(model, nms, batch_size)
-    metadata = export_metadata(model, fmt, nms, graph.output_names, precision, class_names, cubes)
+    metadata = export_metadata(model, fmt, nms, graph.output_names, precision, class_names, cubes, priors)
     if fmt == "openvino":
         write_openvino(graph.model, graph.serve, graph.signature, output, metadata, precision, calibration,
                        graph_form, group_norm_specs(graph.model), int8_ignore)
@@ -200,7 +202,8 @@ def _export(args) -> int:
     path = export_model(model, args.format, args.output, nms=nms, batch_size=args.batch_size,
                         precision=args.precision, calibration=_calibration(args, model),
                         class_names=class_names(extra), graph_form=args.openvino_graph,
-                        int8_ignore=args.int8_ignore, cubes=object_cubes(extra))
+                        int8_ignore=args.int8_ignore, cubes=object_cubes(extra),
+                        priors=class_priors(extra))
     where = "NMS in the graph" if nms == "graph" else "NMS in numpy at load time"
     precision = "" if args.format != "openvino" else f", {args.precision}"
     print(f"Exported {args.format} ({where}{precision}) to {path}")

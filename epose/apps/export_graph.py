@@ -25,7 +25,7 @@ import tensorflow as tf
 from efficientpose.layers import FilterDetections
 from epose.apps.detection_filter import DEFAULT_FILTER
 from epose.apps.onnx_rewrite import GroupNormSpec
-from epose.apps.runs import cubes_record
+from epose.apps.runs import cubes_record, priors_record
 from epose.core.outputs import PREDICTION_OUTPUTS
 
 # The inputs of FilterDetections, in its order; ``scaling`` only with the scale subnet.
@@ -124,12 +124,14 @@ def group_norm_specs(graph):
     return found
 
 
-def export_metadata(model, fmt, nms, output_names, precision="f32", class_names=None, cubes=None):
+def export_metadata(model, fmt, nms, output_names, precision="f32", class_names=None, cubes=None, priors=None):
     """The JSON-able description stored with an export (see ``epose.apps.export_format``).
 
     ``class_names`` ({class id: name} or None) is stored as ``{"0": name, ...}``;
     ``cubes`` ({class id: (8, 3) corners, dataset units} or None) as
-    ``{"0": [[x, y, z] * 8], ...}`` (``epose.apps.runs.cubes_record``).
+    ``{"0": [[x, y, z] * 8], ...}`` (``epose.apps.runs.cubes_record``); ``priors`` ({class id:
+    (3,) size a predicted scale multiplies, dataset units} or None) as ``{"0": [x, y, z], ...}``
+    (``epose.apps.runs.priors_record``).
     """
     prediction = prediction_model(model)
     config = getattr(model, "config", None)
@@ -139,6 +141,7 @@ def export_metadata(model, fmt, nms, output_names, precision="f32", class_names=
         "precision": precision,
         "class_names": {str(k): str(v) for k, v in (class_names or {}).items()},
         "cubes": cubes_record(cubes),
+        "class_priors": priors_record(priors or {}),
         "image_size": int(prediction.inputs[0].shape[1]),
         "outputs": list(output_names),
         "filter": filter_config_of(prediction),

@@ -9,8 +9,10 @@ predicts every frame and writes the drawn images (3D cubes scaled by the
 predicted scale, class names and scores) and ``predictions.json``: per image,
 detections with ``class_id``, ``class_name``, ``score``, ``box`` [x1, y1, x2,
 y2] (original-image pixels, clipped to the image), ``rotation_matrix`` (3x3),
-``axis_angle`` (radians), ``translation`` (mm, camera frame) and ``scale``
-(factors of the class cube) when predicted, and per image the ``seconds`` of its prediction.
+``axis_angle`` (radians), ``translation`` (mm, camera frame), and when predicted ``scale``
+(factors of the class prior, the size the run's scale subnet learned relative to) and ``size``
+(mm: prior times the scale's magnitude, where the run or export records its priors), and per
+image the ``seconds`` of its prediction.
 
 ``--bop-csv METHOD_DATASET-SPLIT.csv`` also writes the detections as a BOP results file
 (``eval.bop_results``; bop_toolkit reads that name, METHOD without ``_``): images named by
@@ -129,8 +131,12 @@ def read_cubes(path, num_classes, object_ids=None, default_size=DEFAULT_CUBE_SIZ
 # === Records and drawing ===
 
 
-def detection_records(detections, class_names):
-    """JSON-able detections (see the module docstring for the keys and units)."""
+def detection_records(detections, class_names, priors=None):
+    """JSON-able detections (see the module docstring for the keys and units).
+
+    ``priors``: {class id: (3,) size, mm} that a predicted scale multiplies, or None / {}.
+    """
+    priors = priors or {}
     records = []
     for k in range(len(detections.scores)):
         label = int(detections.labels[k])
@@ -145,22 +151,49 @@ def detection_records(detections, class_names):
         }
         if detections.scalings is not None:
             record["scale"] = [float(v) for v in detections.scalings[k]]
+            if label in priors:
+                record["size"] = [float(v) for v in priors[label] * np.abs(detections.scalings[k])]
         records.append(record)
     return records
 
 
-def draw_detections(image_rgb, camera_matrix, detections, cubes, class_names):
-    """(H, W, 3) uint8 BGR with each detection's cube (scaled by its predicted scale), name and score.
+def detection_cube(cube, scaling=None, prior=None):
+    """(8, 3) corners (mm, object frame) drawn for one detection.
+
+    Args:
+        cube: (8, 3) the class's cube. scaling: (3,) predicted scale, factors of the class
+            prior, or None (no scale subnet). prior: (3,) the size (mm) a scale of 1 stands
+            for, or None: the cube's own extent.
+    Returns:
+        ``cube`` without a scaling; else ``cube`` stretched per axis to ``prior * scaling``,
+        so that a run trained with another object's cube as its prior draws the size it predicts.
+    """
+    cube = np.asarray(cube, dtype=np.float64)
+    if scaling is None:
+        return cube
+    factors = np.asarray(scaling, dtype=np.float64)
+    if prior is not None:
+        extent = np.ptp(cube, axis=0)
+        factors = factors * np.divide(prior, extent, out=np.ones(3), where=extent > 0)
+    return cube * factors
+
+
+def draw_detections(image_rgb, camera_matrix, detections, cubes, class_names, priors=None):
+    """(H, W, 3) uint8 BGR with each detection's cube (of its predicted size), name and score.
 
     Args:
         image_rgb: (H, W, 3) uint8. camera_matrix: (3, 3) K, pixels.
         detections: eval.detections.Detections in original-image pixels.
         cubes: {class id: (8, 3) canonical-order corners, mm}. class_names: {class id: name}.
+        priors: {class id: (3,) size, mm} that a predicted scale multiplies, or None / {}
+            (the cube's extent; see ``detection_cube``).
     """
+    priors = priors or {}
     canvas = cv2.cvtColor(np.ascontiguousarray(image_rgb, dtype=np.uint8), cv2.COLOR_RGB2BGR)
     for k, label in enumerate(int(v) for v in detections.labels):
         if label in cubes:
-            cube = cubes[label] if detections.scalings is None else cubes[label] * detections.scalings[k]
+            scaling = None if detections.scalings is None else detections.scalings[k]
+            cube = detection_cube(cubes[label], scaling, priors.get(label))
             drawing.draw_posed_cube(canvas, cube, geometry.axis_angle_to_matrix(detections.axis_angle[k]),
                                     detections.translations[k], camera_matrix, DETECTION_COLOR)
         x1, y1 = detections.boxes[k, :2]
@@ -241,14 +274,14 @@ def bop_camera(path):
 # === Run ===
 
 
-def _image_record(name, image, K, scale, detections, class_names):
+def _image_record(name, image, K, scale, detections, class_names, priors=None):
     return {
         "image": name,
         "height": int(image.shape[0]),
         "width": int(image.shape[1]),
         "image_scale": float(scale),
         "camera_matrix": [[float(v) for v in row] for row in np.asarray(K)],
-        "detections": detection_records(detections, class_names),
+        "detections": detection_records(detections, class_names, priors),
     }
 
 
@@ -265,9 +298,11 @@ def _predict_all(predictor, bar, camera, output_dir, class_names, cubes, score_t
             start = time.perf_counter()
             detections, scale = predict_frame(predictor, image, K, score_threshold)
             seconds = time.perf_counter() - start
-            images.append(_image_record(name, image, K, scale, detections, class_names) | {"seconds": seconds})
+            images.append(_image_record(name, image, K, scale, detections, class_names, predictor.priors)
+                          | {"seconds": seconds})
             if write_images:
-                cv2.imwrite(os.fspath(output_dir / name), draw_detections(image, K, detections, cubes, class_names))
+                cv2.imwrite(os.fspath(output_dir / name),
+                            draw_detections(image, K, detections, cubes, class_names, predictor.priors))
             bar.set_postfix(detections=len(detections.scores))
     except KeyboardInterrupt:  # what was predicted so far is still written
         interrupted = True

@@ -15,7 +15,7 @@ import pathlib
 import numpy as np
 
 from epose.apps.export_format import is_export
-from epose.apps.runs import CONFIG_FILE, BadInput, class_names, load_model, object_cubes
+from epose.apps.runs import CONFIG_FILE, BadInput, class_names, class_priors, load_model, object_cubes
 from epose.apps.runtime import ExportedModel
 from epose.core.config import ModelConfig
 from epose.core.outputs import INFERENCE_SCORE_THRESHOLD, MAX_DETECTIONS
@@ -72,6 +72,8 @@ class Predictor:
         score_threshold: float or None (unknown). The lowest class score ``predict`` returns:
             the detection filter's threshold.
         cubes: {class id: (8, 3) cube corners, dataset units} of the run or export, or {}.
+        priors: {class id: (3,) size, dataset units} that a predicted scale multiplies, of the run
+            or export, or {} (then taken as the cube's extent).
     """
 
     predict: object
@@ -82,6 +84,7 @@ class Predictor:
     description: str = ""
     score_threshold: float | None = None
     cubes: dict = dataclasses.field(default_factory=dict)
+    priors: dict = dataclasses.field(default_factory=dict)
 
 
 def _export_predictor(args):
@@ -90,7 +93,8 @@ def _export_predictor(args):
     threshold = args.score_threshold if args.score_threshold is not None else \
         model.filter_config.get("score_threshold")
     common = dict(class_names=model.class_names, description=f"{model.format} export {args.weights}",
-                  score_threshold=None if threshold is None else float(threshold), cubes=model.cubes)
+                  score_threshold=None if threshold is None else float(threshold), cubes=model.cubes,
+                  priors=model.priors)
     if cfg is None:
         return Predictor(model.predict, model.image_size, int(args.num_classes or 1), **common)
     return Predictor(model.predict, model.image_size, cfg.num_classes, cfg.translation_scale_norm, **common)
@@ -108,7 +112,8 @@ def load_predictor(args):
     return Predictor(model.predict_detections, cfg.image_size, cfg.num_classes, cfg.translation_scale_norm,
                      class_names(extra),
                      description=f"Keras phi {cfg.phi}, {cfg.num_classes} classes, weights {weights}",
-                     score_threshold=float(cfg.score_threshold), cubes=object_cubes(extra))
+                     score_threshold=float(cfg.score_threshold), cubes=object_cubes(extra),
+                     priors=class_priors(extra))
 
 
 def predict_frame(predictor, image_rgb, camera_matrix, score_threshold=None):

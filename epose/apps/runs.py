@@ -112,6 +112,32 @@ def object_cubes(config) -> dict:
     return out
 
 
+def class_priors(config) -> dict:
+    """{class id: (3,) float64 prior size} of a run's ``config.json`` dict or an export's metadata; {} if none.
+
+    A class's prior is the size (dataset units, mm for Linemod; x, y, z extent) that a predicted
+    scale of (1, 1, 1) stands for. It is the class's own cube unless the run trained it with
+    another object's (``--loss-model-from``), so a predicted size is ``prior * scale``, not
+    ``cube extent * scale``. Runs and exports written before these were stored have none.
+    """
+    priors = (config or {}).get("class_priors") or ((config or {}).get("dataset") or {}).get("class_priors") or {}
+    out = {}
+    for key, size in priors.items():
+        size = np.asarray(size, dtype=np.float64)
+        if size.shape != (3,) or not np.all(np.isfinite(size)) or np.any(size <= 0):
+            raise BadInput(f"the prior size of class {key} in the configuration is not 3 positive finite "
+                           f"extents (x, y, z): {size!r}")
+        out[int(key)] = size
+    return out
+
+
+def priors_record(priors) -> dict:
+    """{"class id": [x, y, z]} of {class id: (3,) size} or a (C, 3) array: ``class_priors``'s input, JSON-able."""
+    if not isinstance(priors, dict):
+        priors = dict(enumerate(np.asarray(priors if priors is not None else np.zeros((0, 3)), dtype=np.float64)))
+    return {str(int(k)): np.round(np.asarray(v, dtype=np.float64), 6).tolist() for k, v in priors.items()}
+
+
 def cubes_record(cubes) -> dict:
     """{"class id": [[x, y, z] * 8]} of {class id: (8, 3) corners}: ``object_cubes``'s input, JSON-able."""
     return {str(int(k)): np.round(np.asarray(v, dtype=np.float64), 6).tolist() for k, v in (cubes or {}).items()}

@@ -21,7 +21,7 @@ import numpy as np
 from epose.apps import export_openvino, tflite_metadata
 from epose.apps.detection_filter import DEFAULT_FILTER, filter_batch
 from epose.apps.export_format import DEFAULT_NMS, METADATA_KEY, detect_format, metadata_file
-from epose.apps.runs import object_cubes
+from epose.apps.runs import class_priors, object_cubes
 from epose.core.cli import InputError
 from epose.core.config import ModelConfig
 from epose.core.files import unfinished_replacement
@@ -172,7 +172,8 @@ class ExportedModel:
         format, nms, precision ("f32", or an OpenVINO export's "bf16" / "int8"),
         image_size, metadata (dict), filter_config (dict), config (ModelConfig or None),
         class_names ({class id: name}, {} when the export carries none), cubes ({class id: (8, 3)
-        corners}, {} when it carries none).
+        corners}, {} when it carries none), priors ({class id: (3,) size a predicted scale
+        multiplies}, {} when it carries none).
     """
 
     def __init__(self, path, score_threshold=None, providers=None, num_threads=None, spin=True):
@@ -226,6 +227,11 @@ class ExportedModel:
     def cubes(self):
         """{class id: (8, 3) cube corners, dataset units} stored with the export, or {}."""
         return object_cubes(self.metadata)
+
+    @property
+    def priors(self):
+        """{class id: (3,) size a predicted scale multiplies, dataset units} stored with the export, or {}."""
+        return class_priors(self.metadata)
 
     def predict_raw(self, image, camera):
         """The graph's own outputs by name (per-anchor outputs for numpy NMS)."""

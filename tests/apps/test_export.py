@@ -112,12 +112,13 @@ def test_onnx_parity_and_inference_cli(model, inputs, tmp_path):
 
     cube = geometry.CUBE_SIGNS * [10.0, 20.0, 30.0]
     path = export.export_model(model, "onnx", tmp_path / "model.onnx", class_names={0: "ape", 1: "can"},
-                               cubes={1: cube})
+                               cubes={1: cube}, priors={1: np.array([50.0, 40.0, 30.0])})
     loaded = ExportedModel(path)
     assert (loaded.format, loaded.nms) == ("onnx", "graph")
-    # The class names and the cubes travel inside the file.
+    # The class names, the cubes and the priors travel inside the file.
     assert loaded.class_names == {0: "ape", 1: "can"} and list(loaded.cubes) == [1]
     np.testing.assert_allclose(loaded.cubes[1], cube)
+    assert list(loaded.priors) == [1] and loaded.priors[1].tolist() == [50.0, 40.0, 30.0]
     # Every GroupNormalization of the heads runs as InstanceNormalization (onnx_rewrite).
     norms = [n for n in onnx.load(path).graph.node if n.op_type == "InstanceNormalization"]
     assert len(norms) == len(export_graph.group_norm_specs(model.prediction)) > 0

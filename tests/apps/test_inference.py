@@ -22,9 +22,12 @@ def run_folder(tmp_path_factory):
     folder = tmp_path_factory.mktemp("run")
     model = tiny_model()
     save_weights(model, folder / "best.h5")
-    # The run's own cube of class 1 (a 20 x 40 x 60 box, off centre); class 0 has none.
+    # The run's own cube of class 1 (a 20 x 40 x 60 box, off centre); class 0 has none. Class 0's
+    # prior (what a predicted scale multiplies) is 50 x 40 x 30 mm; class 1 has none recorded,
+    # as in a run written before the priors were stored.
     config = {"model": model.config.to_dict(), "class_names": ["duck", "can"],
-              "dataset": {"cubes": {"1": (geometry.CUBE_SIGNS * [10.0, 20.0, 30.0] + [1.0, 2.0, 3.0]).tolist()}}}
+              "dataset": {"cubes": {"1": (geometry.CUBE_SIGNS * [10.0, 20.0, 30.0] + [1.0, 2.0, 3.0]).tolist()},
+                          "class_priors": {"0": [50.0, 40.0, 30.0]}}}
     (folder / "config.json").write_text(json.dumps(config))
     return folder, model
 
@@ -60,6 +63,7 @@ def test_cli_smoke_json(flag_run, run_folder, images):
     assert report["summary"]["skipped"] == 1 and report["summary"]["skipped_files"] == ["0003.png"]
     assert [entry["image"] for entry in report["images"]] == ["0000.png", "0001.png", "0002.png"]
     assert report["summary"]["detections"] > 0
+    assert any("size" in d for entry in report["images"] for d in entry["detections"])  # class 0 is detected
     model = run_folder[1]
     # No --score-threshold: the model's own threshold is the one recorded.
     assert report["score_threshold"] == pytest.approx(model.config.score_threshold) == pytest.approx(0.3)
@@ -88,6 +92,10 @@ def test_cli_smoke_json(flag_run, run_folder, images):
         np.testing.assert_allclose([d["scale"] for d in dets], ref["scalings"][0][keep], rtol=1e-5, atol=1e-6)
         for d in dets:
             assert d["class_name"] == ["duck", "can"][d["class_id"]]
+            if d["class_id"] == 0:  # the predicted size in mm: the recorded prior times the scale's magnitude
+                np.testing.assert_allclose(d["size"], np.abs(d["scale"]) * [50.0, 40.0, 30.0], rtol=1e-6)
+            else:
+                assert "size" not in d
             R = np.asarray(d["rotation_matrix"])
             np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-6)
             x1, y1, x2, y2 = d["box"]
@@ -272,6 +280,29 @@ def test_a_malformed_cube_in_a_configuration_is_refused_with_its_class():
         object_cubes({"dataset": {"cubes": {"3": [[0.0, 0.0, 0.0]] * 7}}})
 
 
+def test_a_prior_in_a_configuration_is_three_positive_extents():
+    from epose.apps.runs import class_priors, priors_record
+
+    assert class_priors({"class_priors": priors_record(np.array([[1.0, 2.0, 3.0]]))})[0].tolist() == [1.0, 2.0, 3.0]
+    assert class_priors({}) == {} and class_priors(None) == {}
+    with pytest.raises(BadInput, match="class 2.*3 positive"):
+        class_priors({"dataset": {"class_priors": {"2": [1.0, 0.0, 3.0]}}})
+
+
+def test_a_detection_is_drawn_at_the_size_its_prior_and_scale_give():
+    cube = geometry.CUBE_SIGNS * [10.0, 20.0, 30.0] + [1.0, 2.0, 3.0]  # 20 x 40 x 60 mm, off centre
+    np.testing.assert_allclose(inf.detection_cube(cube), cube)
+    np.testing.assert_allclose(inf.detection_cube(cube, [2.0, 1.0, 0.5]), cube * [2.0, 1.0, 0.5])  # no prior
+    # Trained with another object's 50 x 40 x 30 mm cube as the prior: a scale of 1 is that size.
+    drawn = inf.detection_cube(cube, [1.0, 1.0, 1.0], prior=[50.0, 40.0, 30.0])
+    np.testing.assert_allclose(np.ptp(drawn, axis=0), [50.0, 40.0, 30.0])
+    drawn = inf.detection_cube(cube, [2.0, 0.5, -1.0], prior=[50.0, 40.0, 30.0])
+    np.testing.assert_allclose(np.ptp(drawn, axis=0), [100.0, 20.0, 30.0])
+    # The prior equal to the cube's own extent draws what the cube times the scale draws.
+    np.testing.assert_allclose(inf.detection_cube(cube, [2.0, 1.0, 0.5], prior=[20.0, 40.0, 60.0]),
+                               cube * [2.0, 1.0, 0.5])
+
+
 def test_draw_detections_draws_the_scaled_cube_and_the_label():
     from eval.detections import Detections
 
@@ -285,3 +316,8 @@ def test_draw_detections_draws_the_scaled_cube_and_the_label():
     # the near face (z = 900 mm after scaling) spans 50 +- 100 * 100 / 900 = 38.9 .. 61.1 px
     assert drawn[50, 39] and drawn[50, 61] and not drawn[50, 50]
     assert drawn[20:30, 30:60].any()  # the label above the box
+    # A prior of 50 mm: the scale of 2 stands for 100 mm, half the drawn size above (near face at 950 mm).
+    canvas = inf.draw_detections(np.zeros((100, 100, 3), np.uint8), K, detections, {0: cube}, {0: "duck"},
+                                 priors={0: np.array([50.0, 50.0, 50.0])})
+    drawn = canvas.any(axis=2)
+    assert drawn[50, 45] and drawn[50, 55] and not drawn[50, 39] and not drawn[50, 61]

@@ -237,3 +237,24 @@ def test_rotation_augmentation_sets_the_in_plane_range_of_the_training_split_onl
     assert narrow["train"].rotation_range == (-30.0, 30.0) and narrow["train"].use_6dof_augmentation
     assert not narrow["validation"].use_6dof_augmentation
     assert "from 0 to 180, got 200" in _bad(BASE + ["--rotation-augmentation", "200", "linemod", dataset], capsys)
+
+
+def test_the_run_config_records_the_cube_drawn_and_the_prior_a_predicted_scale_multiplies(dataset):
+    import types
+
+    from epose.apps.runs import class_priors, object_cubes
+    from epose.apps.training.run import run_config
+    from epose.core.config import ModelConfig
+    from tests._linemod_fixture import object_size
+
+    # Object 10 trained with object 1's cube (the paper's swap): drawn as itself, sized by object 1's cube.
+    args = training.parse_args(BASE + ["--scale-subnet", "--loss-points", "cube", "linemod", dataset,
+                                       "--object-id", "10", "--loss-model-from", "1"])
+    generator = training.create_generators(args)["train"]
+    model = types.SimpleNamespace(config=ModelConfig(phi=0, num_classes=1, input_size=128, scale_subnet=True))
+    config = json.loads(json.dumps(run_config(args, model, generator, {"best": "ADD"})))
+    np.testing.assert_allclose(np.ptp(object_cubes(config)[0], axis=0), object_size(10), rtol=1e-6)
+    np.testing.assert_allclose(class_priors(config)[0], object_size(1), rtol=1e-6)
+    own = training.create_generators(training.parse_args(BASE + ["linemod", dataset, "--object-id", "10"]))["train"]
+    np.testing.assert_allclose(class_priors(json.loads(json.dumps(run_config(
+        args, model, own, {"best": "ADD"}))))[0], object_size(10), rtol=1e-6)

@@ -34,7 +34,7 @@ import time
 import keras
 
 from epose.apps.runs import (CHECKPOINT_DIR, CONFIG_FILE, HISTORY_FILE, RUN_FORMAT, RUN_VERSION, STATE_FILE, BadInput,
-                             cubes_record, read_state)
+                             cubes_record, priors_record, read_state)
 from epose.apps.training import network
 from epose.apps.training.callbacks import InterruptBetweenSteps, NaNLossError, Progress, create_callbacks, monitors
 from epose.apps.training.cli import ORIGINAL_STEPS, parse_args
@@ -135,7 +135,9 @@ def run_config(args, model, generator, chosen) -> dict:
                     "class_to_name": generator.class_to_name, "image_size": generator.image_size,
                     "loss_points": args.loss_points, "translation_scale_norm": generator.translation_scale_norm,
                     # inference.py and the exports draw each class with its own cube.
-                    "cubes": cubes_record(generator.get_bbox_3d_dict())},
+                    "cubes": cubes_record(generator.get_bbox_3d_dict()),
+                    # what a predicted scale multiplies: not the class's cube with --loss-model-from
+                    "class_priors": priors_record(generator.get_class_priors())},
         "arguments": json.loads(json.dumps(arguments, default=str)),
         "monitors": chosen,
         "files": {"best": f"phi_{args.phi}_{args.dataset_type}_best_{chosen['best']}.h5",
