@@ -20,7 +20,10 @@ the depth's mean bias, and the slope of the predicted on the true depth (1:
 it follows the depth; 0: one depth for every image). Where the errors lie: the head's
 median rotation error and the share of images within 10, 15 and 30 degrees, and the
 depth's error and bias in each third of the images by their true depth (near,
-middle, far).
+middle, far). Which head keeps the poses from ADD: the share of images whose
+pose from the two heads (the same averages) passes ADD(-S) at 10 % of the
+diameter, and the share that would pass with the true rotation (only the
+translation's error left) or with the true translation (only the rotation's).
 
     python benchmark.py probe --weights RUN [--at best|last|init] [--ridge 10] [--json probe.json]
 """
@@ -34,7 +37,7 @@ import numpy as np
 
 from benchmarks.run_diagnostics import (add_run_options, check_run, load_run, mean_rotation, nearest_rotations,
                                         single_object_images, write_results)
-from eval.metrics import rotation_error
+from eval.metrics import add, add_s, rotation_error
 
 
 def ridge_readout(train_x, train_y, test_x, ridge):
@@ -77,15 +80,16 @@ def _parser():
 
 
 def _features(model, generator, image_size, num_rotation_parameters):
-    """Per image with one object: (features (N, levels x width), true rotations (N, 3, 3), the head's rotations
-    (N, 3, 3), translations (N, 2, 3): the true one and the head's, dataset units, positive anchors (N,),
-    the pyramid level that holds most of them (N,): 0 for P3 to 4 for P7, -1 without one).
+    """Per image with one object, as arrays by name: ``features`` (N, levels x width), ``rotation`` (N, 3, 3,
+    the true one), ``head`` (N, 3, 3, the head's rotation), ``translation`` (N, 2, 3: the true one and the
+    head's, dataset units), ``anchors`` (N,: positive anchors), ``level`` (N,: the pyramid level that holds
+    most of them, 0 for P3 to 4 for P7, -1 without one) and ``label`` (N,: the object's class).
 
     The features are read at the pyramid cell of the object's box centre; the head's rotation is the
     mean over the object's positive anchors of its prediction there (the rotation mean: the nearest
     rotation to the mean matrix).
     """
-    vectors, rotations, heads, translations, anchors, main_levels = [], [], [], [], [], []
+    vectors, rotations, heads, translations, anchors, main_levels, labels = [], [], [], [], [], [], []
     levels_of = anchor_levels(generator.translation_anchors)
     for levels, images in single_object_images(model, generator, num_rotation_parameters):
         for n, image in enumerate(images):
@@ -102,8 +106,10 @@ def _features(model, generator, image_size, num_rotation_parameters):
             translations.append((image["translation"], image["run_translation"]))
             anchors.append(len(image["positive"]))
             main_levels.append(main_level(image["positive"], levels_of))
-    return (np.array(vectors), np.array(rotations), np.array(heads), np.array(translations).reshape(-1, 2, 3),
-            np.array(anchors, np.int64), np.array(main_levels, np.int64))
+            labels.append(image["label"])
+    return {"features": np.array(vectors), "rotation": np.array(rotations), "head": np.array(heads),
+            "translation": np.array(translations).reshape(-1, 2, 3), "anchors": np.array(anchors, np.int64),
+            "level": np.array(main_levels, np.int64), "label": np.array(labels, np.int64)}
 
 
 def anchor_levels(translation_anchors):
@@ -145,32 +151,45 @@ def run(argv=None) -> dict:
     from epose.apps.training.run import create_generators
     from epose.core.config import ROTATION_PARAMETERS
 
+    from eval.generator_view import GeneratorView
+
     train_args, model = load_run(args.weights, args.at)
     # The images as they are: each is read by its index, so the training split's shuffling does not matter.
     generators = create_generators(train_args, augment=False)
-    (train_x, train_r, train_head, train_t, train_a, train_l), (test_x, test_r, test_head, test_t, test_a, test_l) = (
-        _features(model, generators[split], train_args.image_size, ROTATION_PARAMETERS[train_args.rotation])
-        for split in ("train", "validation"))
-    figures = readout_errors(train_x, train_r, test_x, test_r, args.ridge)
-    figures["head_test"], figures["head_spread_test"] = head_errors(test_head, test_r)
-    figures["head_train"], figures["head_spread_train"] = head_errors(train_head, train_r)
-    return {"weights": str(args.weights), "at": args.at, "ridge": args.ridge, "train_images": len(train_x),
-            "test_images": len(test_x), "feature_size": int(train_x.shape[1]),
+    splits = {name: _features(model, generators[split], train_args.image_size,
+                              ROTATION_PARAMETERS[train_args.rotation])
+              for name, split in (("test", "validation"), ("train", "train"))}
+    train, test = splits["train"], splits["test"]
+    figures = readout_errors(train["features"], train["rotation"], test["features"], test["rotation"], args.ridge)
+    for name, split in splits.items():
+        figures[f"head_{name}"], figures[f"head_spread_{name}"] = head_errors(split["head"], split["rotation"])
+    view = GeneratorView(generators["validation"])
+    symmetric = view.symmetric()
+
+    def per_split(figure):
+        return {name: figure(split) for name, split in splits.items()}
+
+    return {"weights": str(args.weights), "at": args.at, "ridge": args.ridge, "train_images": len(train["features"]),
+            "test_images": len(test["features"]), "feature_size": int(train["features"].shape[1]),
             "rotation_error_deg": figures,
-            "head_rotation_distribution": {"test": rotation_distribution(test_head, test_r),
-                                           "train": rotation_distribution(train_head, train_r)},
-            "translation_error": {"test": translation_errors(test_t[:, 0], test_t[:, 1]),
-                                  "train": translation_errors(train_t[:, 0], train_t[:, 1])},
-            "depth_bands": {"test": depth_bands(test_t[:, 0], test_t[:, 1], test_a),
-                            "train": depth_bands(train_t[:, 0], train_t[:, 1], train_a)},
-            "depth_levels": {"test": depth_levels(test_t[:, 0], test_t[:, 1], test_l),
-                             "train": depth_levels(train_t[:, 0], train_t[:, 1], train_l)},
+            "head_rotation_distribution": per_split(lambda s: rotation_distribution(s["head"], s["rotation"])),
+            "translation_error": per_split(lambda s: translation_errors(s["translation"][:, 0],
+                                                                        s["translation"][:, 1])),
+            "depth_bands": per_split(lambda s: depth_bands(s["translation"][:, 0], s["translation"][:, 1],
+                                                           s["anchors"])),
+            "depth_levels": per_split(lambda s: depth_levels(s["translation"][:, 0], s["translation"][:, 1],
+                                                             s["level"])),
+            "pose_limits": per_split(lambda s: pose_limits(
+                s["rotation"], s["head"], s["translation"][:, 0], s["translation"][:, 1], s["label"],
+                view.points, {label: POSE_THRESHOLD * d for label, d in view.diameters.items()}, symmetric)),
             "json": args.json}
 
 
 # Rotation errors (degrees) whose share of images the probe reports: ADD at 10 % of the diameter
 # needs about the first of them.
 ROTATION_MARKS = (10, 15, 30)
+# ADD(-S)'s threshold in the pose limits, a share of the object's diameter (the learning benchmark's).
+POSE_THRESHOLD = 0.1
 DEPTH_BANDS = ("near", "middle", "far")
 
 
@@ -227,6 +246,35 @@ def depth_levels(truth, head, levels):
     return {f"P{level + 3}": _depth_group(depth, error, levels == level) for level in np.unique(levels)}
 
 
+def pose_limits(truth_r, head_r, truth_t, head_t, labels, points, thresholds, symmetric):
+    """Which head keeps the poses from ADD(-S): the share of images whose pose passes it with the heads'
+    rotation and translation (``heads``), with the true rotation and the head's translation
+    (``true_rotation``: only the translation's error), and with the head's rotation and the true
+    translation (``true_translation``: only the rotation's error); ``images`` counted.
+
+    Args:
+        truth_r, head_r: (N, 3, 3) rotations. truth_t, head_t: (N, 3) translations, dataset units.
+        labels: (N,) class of each image's object. points: {class: (P, 3) model points, dataset units}.
+        thresholds: {class: ADD(-S)'s threshold, dataset units}. symmetric: {class: bool} (ADD-S if so).
+    Images without a prediction (NaN) are left out; the shares are None without any image.
+    """
+    head_r, head_t = np.asarray(head_r, np.float64), np.asarray(head_t, np.float64)
+    kept = np.isfinite(head_r).all(axis=(1, 2)) & np.isfinite(head_t).all(axis=1)
+    labels = np.asarray(labels).reshape(-1)
+    passed = {"heads": [], "true_rotation": [], "true_translation": []}
+    for label in np.unique(labels[kept]):
+        part = kept & (labels == label)
+        distance = add_s if symmetric.get(int(label), False) else add
+        R, t, Rp, tp = truth_r[part], np.asarray(truth_t, np.float64)[part], head_r[part], head_t[part]
+        threshold, model = thresholds[int(label)], points[int(label)]
+        for name, (rotation, translation) in (("heads", (Rp, tp)), ("true_rotation", (R, tp)),
+                                              ("true_translation", (Rp, t))):
+            passed[name].append(np.atleast_1d(distance(rotation, translation, R, t, model)) < threshold)
+    count = int(kept.sum())
+    return {"images": count, **{name: float(np.mean(np.concatenate(values))) if count else None
+                                for name, values in passed.items()}}
+
+
 def translation_errors(truth, head):
     """The head's translation error against ``truth`` ((N, 3) each, camera frame, dataset units), images
     without a positive anchor (NaN) left out: the mean absolute error per axis (``x``, ``y``, ``z``), the
@@ -268,6 +316,11 @@ def main(argv=None):
             f"{level} {values['images']} images ({values['range'][0]:.0f}-{values['range'][1]:.0f}): "
             f"error {values['z']:.1f}, bias {values['z_bias']:+.1f}"
             for level, values in results["depth_levels"][split].items()))
+        limits = results["pose_limits"][split]
+        if limits["images"]:
+            print(f"  ADD(-S) at {POSE_THRESHOLD:.0%} of the diameter of the heads' averaged pose: "
+                  f"{limits['heads']:.1%}; with the true rotation {limits['true_rotation']:.1%}, "
+                  f"with the true translation {limits['true_translation']:.1%}")
     write_results(results, results.pop("json"))
     return 0
 

@@ -98,7 +98,8 @@ def single_object_images(model, generator, num_rotation_parameters, augment_seed
 
     Yields, per chunk, ``(levels, images)``: the five BiFPN levels the rotation head reads (arrays
     (n, H_l, W_l, C), P3..P7), and per image a dict with ``box`` (x0, y0, x1, y1, network-input
-    pixels), ``rotation`` (3, 3, the true one), ``translation`` (3, the true one, dataset units),
+    pixels), ``label`` (its class), ``rotation`` (3, 3, the true one), ``translation`` (3, the true one,
+    dataset units),
     ``positive`` (int array: its positive anchors), ``targets`` (A, T + 3, its transformation
     targets), ``run_head`` (3, 3: the model's own rotation averaged over the positive anchors, NaN
     without one) and ``run_translation`` (3: the model's translation averaged over them, NaN without one).
@@ -121,6 +122,7 @@ def single_object_images(model, generator, num_rotation_parameters, augment_seed
             target = targets["transformation"][0]
             inputs_of.append(inputs)
             images.append({"box": annotations[0]["bboxes"][0], "targets": target,
+                           "label": int(annotations[0]["labels"][0]),
                            "translation": np.asarray(annotations[0]["translations"][0], np.float64),
                            "positive": np.flatnonzero(np.round(target[:, -1]) == 1),
                            "rotation": Rotation.from_rotvec(annotations[0]["rotations"][0][:3]).as_matrix()})

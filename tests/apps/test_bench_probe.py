@@ -5,7 +5,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from benchmarks.bench_probe import (anchor_levels, depth_bands, depth_levels, head_errors, main_level,
-                                    nearest_rotations, readout_errors, ridge_readout, rotation_distribution, translation_errors)
+                                    nearest_rotations, pose_limits, readout_errors, ridge_readout,
+                                    rotation_distribution, translation_errors)
 
 
 def test_nearest_rotations_are_rotations_and_keep_a_rotation():
@@ -126,3 +127,23 @@ def test_anchors_are_told_to_their_level_and_the_depth_error_is_split_by_level()
                               "z_bias": pytest.approx(-250 / 3)}
     assert by_level["P4"] == {"images": 1, "range": [450.0, 450.0], "z": 10.0, "z_bias": 10.0}
     assert depth_levels(truth, head, np.full(5, -1)) == {}
+
+
+def test_pose_limits_tell_which_head_keeps_a_pose_from_add():
+    from epose.core import geometry
+
+    cube = geometry.CUBE_SIGNS * 50.0  # a 100 mm cube: a quarter turn about z is one of its symmetries
+    quarter = Rotation.from_euler("z", 90, degrees=True).as_matrix()
+    eye, t = np.eye(3), np.array([0.0, 0.0, 1000.0])
+    truth_r = np.stack([eye] * 5)
+    truth_t = np.stack([t] * 5)
+    head_r = np.stack([eye, quarter, eye, np.full((3, 3), np.nan), quarter])
+    head_t = np.stack([t, t, t + [0.0, 0.0, 50.0], t, t])
+    labels = np.array([0, 0, 0, 0, 1])  # class 1 is symmetric: its quarter turn passes ADD-S
+    limits = pose_limits(truth_r, head_r, truth_t, head_t, labels, {0: cube, 1: cube}, {0: 10.0, 1: 10.0},
+                         {0: False, 1: True})
+    # exact; only the rotation off; only the translation off; no prediction (left out); a symmetry
+    assert limits == {"images": 4, "heads": 0.5, "true_rotation": 0.75, "true_translation": 0.75}
+    empty = pose_limits(truth_r[3:4], head_r[3:4], truth_t[3:4], head_t[3:4], labels[3:4], {0: cube}, {0: 10.0},
+                        {0: False})
+    assert empty == {"images": 0, "heads": None, "true_rotation": None, "true_translation": None}
