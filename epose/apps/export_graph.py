@@ -141,7 +141,7 @@ def export_metadata(model, fmt, nms, output_names, precision="f32", class_names=
         "precision": precision,
         "class_names": {str(k): str(v) for k, v in (class_names or {}).items()},
         "cubes": cubes_record(cubes),
-        "class_priors": priors_record(priors or {}),
+        "class_priors": priors_record(priors),
         "image_size": int(prediction.inputs[0].shape[1]),
         "outputs": list(output_names),
         "filter": filter_config_of(prediction),

@@ -11,8 +11,8 @@ detections with ``class_id``, ``class_name``, ``score``, ``box`` [x1, y1, x2,
 y2] (original-image pixels, clipped to the image), ``rotation_matrix`` (3x3),
 ``axis_angle`` (radians), ``translation`` (mm, camera frame), and when predicted ``scale``
 (factors of the class prior, the size the run's scale subnet learned relative to) and ``size``
-(mm: prior times the scale's magnitude, where the run or export records its priors), and per
-image the ``seconds`` of its prediction.
+(the prior's units, mm for Linemod: prior times the scale's magnitude, where the run or export
+records its priors), and per image the ``seconds`` of its prediction.
 
 ``--bop-csv METHOD_DATASET-SPLIT.csv`` also writes the detections as a BOP results file
 (``eval.bop_results``; bop_toolkit reads that name, METHOD without ``_``): images named by
@@ -134,7 +134,7 @@ def read_cubes(path, num_classes, object_ids=None, default_size=DEFAULT_CUBE_SIZ
 def detection_records(detections, class_names, priors=None):
     """JSON-able detections (see the module docstring for the keys and units).
 
-    ``priors``: {class id: (3,) size, mm} that a predicted scale multiplies, or None / {}.
+    ``priors``: {class id: (3,) size, dataset units} that a predicted scale multiplies, or None / {}.
     """
     priors = priors or {}
     records = []

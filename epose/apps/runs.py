@@ -88,9 +88,21 @@ def load_run_model(run_dir, weights="best"):
     return model
 
 
+def _entry(config, key, dataset_key=None):
+    """``config[key]``, else ``config["dataset"][dataset_key or key]`` (a run's ``config.json`` keeps the
+    dataset's entries under ``"dataset"``, an export's metadata at its top); {} if neither."""
+    config = config or {}
+    return config.get(key) or (config.get("dataset") or {}).get(dataset_key or key) or {}
+
+
+def _record(table) -> dict:
+    """{"class id": values rounded to 1e-6 as lists} of {class id: array}: JSON-able."""
+    return {str(int(k)): np.round(np.asarray(v, dtype=np.float64), 6).tolist() for k, v in (table or {}).items()}
+
+
 def class_names(config) -> dict:
     """{class id: name} of a run's ``config.json`` dict (or a file with ``class_names``); {} if none."""
-    names = (config or {}).get("class_names") or ((config or {}).get("dataset") or {}).get("class_to_name") or {}
+    names = _entry(config, "class_names", "class_to_name")
     if isinstance(names, list):
         return dict(enumerate(names))
     return {int(k): str(v) for k, v in names.items()}
@@ -102,7 +114,7 @@ def object_cubes(config) -> dict:
     The corners are the object's bounding cube in its own frame, dataset units (mm for
     Linemod), in ``epose.core.geometry.CUBE_SIGNS`` order.
     """
-    cubes = (config or {}).get("cubes") or ((config or {}).get("dataset") or {}).get("cubes") or {}
+    cubes = _entry(config, "cubes")
     out = {}
     for key, corners in cubes.items():
         corners = np.asarray(corners, dtype=np.float64)
@@ -120,7 +132,7 @@ def class_priors(config) -> dict:
     another object's (``--loss-model-from``), so a predicted size is ``prior * scale``, not
     ``cube extent * scale``. Runs and exports written before these were stored have none.
     """
-    priors = (config or {}).get("class_priors") or ((config or {}).get("dataset") or {}).get("class_priors") or {}
+    priors = _entry(config, "class_priors")
     out = {}
     for key, size in priors.items():
         size = np.asarray(size, dtype=np.float64)
@@ -133,14 +145,12 @@ def class_priors(config) -> dict:
 
 def priors_record(priors) -> dict:
     """{"class id": [x, y, z]} of {class id: (3,) size} or a (C, 3) array: ``class_priors``'s input, JSON-able."""
-    if not isinstance(priors, dict):
-        priors = dict(enumerate(np.asarray(priors if priors is not None else np.zeros((0, 3)), dtype=np.float64)))
-    return {str(int(k)): np.round(np.asarray(v, dtype=np.float64), 6).tolist() for k, v in priors.items()}
+    return _record(priors if priors is None or isinstance(priors, dict) else dict(enumerate(np.asarray(priors))))
 
 
 def cubes_record(cubes) -> dict:
     """{"class id": [[x, y, z] * 8]} of {class id: (8, 3) corners}: ``object_cubes``'s input, JSON-able."""
-    return {str(int(k)): np.round(np.asarray(v, dtype=np.float64), 6).tolist() for k, v in (cubes or {}).items()}
+    return _record(cubes)
 
 
 def _read_json_object(path):
