@@ -150,7 +150,6 @@ def run(argv=None) -> dict:
 
     from epose.apps.training.run import create_generators
     from epose.core.config import ROTATION_PARAMETERS
-
     from eval.generator_view import GeneratorView
 
     train_args, model = load_run(args.weights, args.at)
@@ -164,25 +163,25 @@ def run(argv=None) -> dict:
     for name, split in splits.items():
         figures[f"head_{name}"], figures[f"head_spread_{name}"] = head_errors(split["head"], split["rotation"])
     view = GeneratorView(generators["validation"])
-    symmetric = view.symmetric()
-
-    def per_split(figure):
-        return {name: figure(split) for name, split in splits.items()}
-
+    by_split = {name: _split_figures(split, view) for name, split in splits.items()}
     return {"weights": str(args.weights), "at": args.at, "ridge": args.ridge, "train_images": len(train["features"]),
             "test_images": len(test["features"]), "feature_size": int(train["features"].shape[1]),
             "rotation_error_deg": figures,
-            "head_rotation_distribution": per_split(lambda s: rotation_distribution(s["head"], s["rotation"])),
-            "translation_error": per_split(lambda s: translation_errors(s["translation"][:, 0],
-                                                                        s["translation"][:, 1])),
-            "depth_bands": per_split(lambda s: depth_bands(s["translation"][:, 0], s["translation"][:, 1],
-                                                           s["anchors"])),
-            "depth_levels": per_split(lambda s: depth_levels(s["translation"][:, 0], s["translation"][:, 1],
-                                                             s["level"])),
-            "pose_limits": per_split(lambda s: pose_limits(
-                s["rotation"], s["head"], s["translation"][:, 0], s["translation"][:, 1], s["label"],
-                view.points, {label: POSE_THRESHOLD * d for label, d in view.diameters.items()}, symmetric)),
+            **{figure: {name: by_split[name][figure] for name in splits} for figure in by_split["test"]},
             "json": args.json}
+
+
+def _split_figures(split, view):
+    """The figures of one split (``_features``'s arrays), by name; ``view``: the run's
+    ``eval.generator_view.GeneratorView`` (the points, diameters and symmetries ADD(-S) scores)."""
+    truth, head = split["translation"][:, 0], split["translation"][:, 1]
+    thresholds = {label: POSE_THRESHOLD * diameter for label, diameter in view.diameters.items()}
+    return {"head_rotation_distribution": rotation_distribution(split["head"], split["rotation"]),
+            "translation_error": translation_errors(truth, head),
+            "depth_bands": depth_bands(truth, head, split["anchors"]),
+            "depth_levels": depth_levels(truth, head, split["level"]),
+            "pose_limits": pose_limits(split["rotation"], split["head"], truth, head, split["label"], view.points,
+                                       thresholds, view.symmetric())}
 
 
 # Rotation errors (degrees) whose share of images the probe reports: ADD at 10 % of the diameter
