@@ -23,7 +23,8 @@ depth's error and bias in each third of the images by their true depth (near,
 middle, far). Which head keeps the poses from ADD: the share of images whose
 pose from the two heads (the same averages) passes ADD(-S) at 10 % of the
 diameter, and the share that would pass with the true rotation (only the
-translation's error left) or with the true translation (only the rotation's).
+translation's error left) or with the true translation (only the rotation's), over all
+images and in each third by their true depth.
 
     python benchmark.py probe --weights RUN [--at best|last|init] [--ridge 10] [--json probe.json]
 """
@@ -249,7 +250,9 @@ def pose_limits(truth_r, head_r, truth_t, head_t, labels, points, thresholds, sy
     """Which head keeps the poses from ADD(-S): the share of images whose pose passes it with the heads'
     rotation and translation (``heads``), with the true rotation and the head's translation
     (``true_rotation``: only the translation's error), and with the head's rotation and the true
-    translation (``true_translation``: only the rotation's error); ``images`` counted.
+    translation (``true_translation``: only the rotation's error); ``images`` counted. The same
+    shares in each third of the images by their true depth (``depth_bands``, ``DEPTH_BANDS``: near
+    to far), where a depth read from the object's size in pixels gets harder with the distance.
 
     Args:
         truth_r, head_r: (N, 3, 3) rotations. truth_t, head_t: (N, 3) translations, dataset units.
@@ -258,20 +261,27 @@ def pose_limits(truth_r, head_r, truth_t, head_t, labels, points, thresholds, sy
     Images without a prediction (NaN) are left out; the shares are None without any image.
     """
     head_r, head_t = np.asarray(head_r, np.float64), np.asarray(head_t, np.float64)
+    truth_t = np.asarray(truth_t, np.float64)
     kept = np.isfinite(head_r).all(axis=(1, 2)) & np.isfinite(head_t).all(axis=1)
     labels = np.asarray(labels).reshape(-1)
-    passed = {"heads": [], "true_rotation": [], "true_translation": []}
+    passed = {name: np.zeros(len(labels), dtype=bool) for name in ("heads", "true_rotation", "true_translation")}
     for label in np.unique(labels[kept]):
         part = kept & (labels == label)
         distance = add_s if symmetric.get(int(label), False) else add
-        R, t, Rp, tp = truth_r[part], np.asarray(truth_t, np.float64)[part], head_r[part], head_t[part]
+        R, t, Rp, tp = truth_r[part], truth_t[part], head_r[part], head_t[part]
         threshold, model = thresholds[int(label)], points[int(label)]
         for name, (rotation, translation) in (("heads", (Rp, tp)), ("true_rotation", (R, tp)),
                                               ("true_translation", (Rp, t))):
-            passed[name].append(np.atleast_1d(distance(rotation, translation, R, t, model)) < threshold)
-    count = int(kept.sum())
-    return {"images": count, **{name: float(np.mean(np.concatenate(values))) if count else None
-                                for name, values in passed.items()}}
+            passed[name][part] = np.atleast_1d(distance(rotation, translation, R, t, model)) < threshold
+
+    def shares(rows):
+        return {"images": len(rows), **{name: float(np.mean(values[rows])) if len(rows) else None
+                                        for name, values in passed.items()}}
+
+    rows = np.flatnonzero(kept)
+    by_depth = rows[np.argsort(truth_t[rows, 2], kind="stable")]
+    return dict(shares(rows), depth_bands={band: shares(part) for band, part in
+                                           zip(DEPTH_BANDS, np.array_split(by_depth, len(DEPTH_BANDS)))})
 
 
 def translation_errors(truth, head):
@@ -320,6 +330,9 @@ def main(argv=None):
             print(f"  ADD(-S) at {POSE_THRESHOLD:.0%} of the diameter of the heads' averaged pose: "
                   f"{limits['heads']:.1%}; with the true rotation {limits['true_rotation']:.1%}, "
                   f"with the true translation {limits['true_translation']:.1%}")
+            print("    by depth: " + "; ".join(
+                f"{band} {values['heads']:.1%} / {values['true_rotation']:.1%} / {values['true_translation']:.1%}"
+                for band, values in limits["depth_bands"].items() if values["images"]))
     write_results(results, results.pop("json"))
     return 0
 

@@ -134,16 +134,23 @@ def test_pose_limits_tell_which_head_keeps_a_pose_from_add():
 
     cube = geometry.CUBE_SIGNS * 50.0  # a 100 mm cube: a quarter turn about z is one of its symmetries
     quarter = Rotation.from_euler("z", 90, degrees=True).as_matrix()
-    eye, t = np.eye(3), np.array([0.0, 0.0, 1000.0])
+    eye = np.eye(3)
     truth_r = np.stack([eye] * 5)
-    truth_t = np.stack([t] * 5)
+    truth_t = np.array([[0.0, 0.0, depth] for depth in (1000.0, 900.0, 1100.0, 500.0, 700.0)])
     head_r = np.stack([eye, quarter, eye, np.full((3, 3), np.nan), quarter])
-    head_t = np.stack([t, t, t + [0.0, 0.0, 50.0], t, t])
+    head_t = truth_t + [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 50.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
     labels = np.array([0, 0, 0, 0, 1])  # class 1 is symmetric: its quarter turn passes ADD-S
     limits = pose_limits(truth_r, head_r, truth_t, head_t, labels, {0: cube, 1: cube}, {0: 10.0, 1: 10.0},
                          {0: False, 1: True})
     # exact; only the rotation off; only the translation off; no prediction (left out); a symmetry
+    bands = limits.pop("depth_bands")
     assert limits == {"images": 4, "heads": 0.5, "true_rotation": 0.75, "true_translation": 0.75}
+    # By true depth, the four kept images are 700 (the symmetry), 900 (the rotation off), 1000 (exact)
+    # and 1100 mm (the translation off): thirds of 2, 1 and 1 images.
+    assert bands == {"near": {"images": 2, "heads": 0.5, "true_rotation": 1.0, "true_translation": 0.5},
+                     "middle": {"images": 1, "heads": 1.0, "true_rotation": 1.0, "true_translation": 1.0},
+                     "far": {"images": 1, "heads": 0.0, "true_rotation": 0.0, "true_translation": 1.0}}
     empty = pose_limits(truth_r[3:4], head_r[3:4], truth_t[3:4], head_t[3:4], labels[3:4], {0: cube}, {0: 10.0},
                         {0: False})
-    assert empty == {"images": 0, "heads": None, "true_rotation": None, "true_translation": None}
+    empty_shares = {"images": 0, "heads": None, "true_rotation": None, "true_translation": None}
+    assert empty == dict(empty_shares, depth_bands={band: empty_shares for band in ("near", "middle", "far")})
