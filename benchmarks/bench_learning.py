@@ -292,9 +292,10 @@ def _figures(logs, clock, minutes) -> dict:
     return {"ADD(-S)": value("ADD(-S)"), "ADD": value("ADD"), "ADD-S": value("ADD-S"), "mAP": value("mAP"),
             "translation_error_mm": value("mean_translation_error"),
             "rotation_error_deg": value("mean_rotation_error"),
-            # Size figures exist only with a predicted scale, the volume ratio only with symmetric objects.
+            # Size figures exist only with a predicted scale, each volume ratio only with objects of its group.
             "size_error_percent": value("mean_size_error_percent"),
             "volume_ratio_symmetric": value("mean_volume_ratio_symmetric"),
+            "volume_ratio_asymmetric": value("mean_volume_ratio_asymmetric"),
             "steps": clock.steps, "minutes": round(clock.train_s / 60.0, 2), "budget_minutes": minutes,
             "curve": [point[:2] for point in clock.curve], "curve_minutes": [point[2] for point in clock.curve],
             # The pose errors of the matched detections at each evaluation (None: no match).

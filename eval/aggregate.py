@@ -80,6 +80,8 @@ class ClassMatches:
         volume_ratio_symmetric: (K,): ``volume_ratio`` of the K matched
             instances of symmetric objects (instance flags, so that a class
             joining several objects is covered), or (0,).
+        volume_ratio_asymmetric: (M - K,): ``volume_ratio`` of the other matched
+            instances, or (0,). A collapse of the size can hit either group.
     """
 
     num_annotations: int
@@ -93,6 +95,7 @@ class ClassMatches:
     size_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
     volume_ratio: np.ndarray = field(default_factory=lambda: np.zeros(0))
     volume_ratio_symmetric: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    volume_ratio_asymmetric: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def __post_init__(self):
         self.scores = _vector(self.scores)
@@ -118,9 +121,12 @@ class ClassMatches:
                 )
             setattr(self, name, values)
         self.volume_ratio_symmetric = _vector(self.volume_ratio_symmetric)
-        if self.volume_ratio_symmetric.shape[0] > self.volume_ratio.shape[0]:
+        self.volume_ratio_asymmetric = _vector(self.volume_ratio_asymmetric)
+        grouped = self.volume_ratio_symmetric.shape[0] + self.volume_ratio_asymmetric.shape[0]
+        if grouped > self.volume_ratio.shape[0]:
             raise ValueError(
-                f"volume_ratio_symmetric ({self.volume_ratio_symmetric.shape[0]}) cannot exceed volume_ratio "
+                f"volume_ratio_symmetric ({self.volume_ratio_symmetric.shape[0]}) and volume_ratio_asymmetric "
+                f"({self.volume_ratio_asymmetric.shape[0]}) together cannot exceed volume_ratio "
                 f"({self.volume_ratio.shape[0]}).")
         if not 0 <= matched <= self.num_annotations:
             raise ValueError(
@@ -203,6 +209,7 @@ def _class_metrics(m: ClassMatches, diameter, symmetric, thr: Thresholds, grid):
         ("size_error_percent", m.size_error),
         ("volume_ratio", m.volume_ratio),
         ("volume_ratio_symmetric", m.volume_ratio_symmetric),
+        ("volume_ratio_asymmetric", m.volume_ratio_asymmetric),
     ):
         metrics[f"mean_{key}"], metrics[f"std_{key}"] = _stats(values)
     curves = {

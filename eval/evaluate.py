@@ -67,6 +67,7 @@ class _ClassAccumulator:
         # Without a predicted scale the size is the prior's: no size figure.
         size_error, volume_ratio = (size_errors(scale, np.ones_like(scale) if scale_gt is None else scale_gt)
                                     if has_pred_scale else (np.zeros(0), np.zeros(0)))
+        symmetric = np.array(self.gt_symmetric, dtype=bool) if has_pred_scale else np.zeros(0, dtype=bool)
         return ClassMatches(
             self.num_annotations, scores, hits,
             add=metrics.add(R_pred, t_pred, R_gt, t_gt, points, scale, scale_gt),
@@ -76,8 +77,7 @@ class _ClassAccumulator:
             projection_error=metrics.projection_error_2d(
                 R_pred, t_pred, R_gt, t_gt, points, np.array(self.camera), scale, scale_gt),
             size_error=size_error, volume_ratio=volume_ratio,
-            volume_ratio_symmetric=volume_ratio[np.array(self.gt_symmetric, dtype=bool)] if has_pred_scale
-            else np.zeros(0),
+            volume_ratio_symmetric=volume_ratio[symmetric], volume_ratio_asymmetric=volume_ratio[~symmetric],
         )
 
 
@@ -210,8 +210,8 @@ def evaluate(prediction_model, generator, score_threshold=EVALUATION_SCORE_THRES
         (degrees), "mean_/std_ADD_error", "..._ADD-S_error",
         "..._ADD(-S)_error" (data units), "..._projection_error" (pixels),
         "..._size_error_percent", "..._volume_ratio" and
-        "..._volume_ratio_symmetric" (instances of symmetric objects; NaN
-        without a predicted scale) and counts; "per_class" {label: same, with "name"}; "curves";
+        "..._volume_ratio_symmetric" and "..._volume_ratio_asymmetric" (instances
+        of symmetric objects and of the others; NaN without a predicted scale) and counts; "per_class" {label: same, with "name"}; "curves";
         "thresholds"; "settings".
     """
     model = filtered_model(prediction_model, score_threshold, max_detections)

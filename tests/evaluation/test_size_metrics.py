@@ -60,3 +60,36 @@ def test_aggregate_reports_the_mean_size_error_and_volume_ratio_and_nan_without_
 def test_class_matches_refuse_size_figures_that_do_not_match_the_detections():
     with pytest.raises(ValueError, match="size_error must have one value per matched detection"):
         _matches([10.0], [1.0])
+
+
+def test_the_volume_ratio_is_split_by_each_instances_symmetry_and_aggregated_per_group():
+    from eval.evaluate import _ClassAccumulator
+
+    camera = np.array([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
+    pose = dict(pred_axis_angle=[np.zeros(3)] * 3, pred_t=[np.array([0.0, 0.0, 1000.0])] * 3,
+                gt_axis_angle=[np.zeros(3)] * 3, gt_t=[np.array([0.0, 0.0, 1000.0])] * 3, camera=[camera] * 3)
+    accumulator = _ClassAccumulator(num_annotations=3, scores=[np.array([0.9, 0.8, 0.7])],
+                                    true_positives=[np.ones(3, dtype=bool)],
+                                    pred_scale=[np.full(3, 0.5), np.ones(3), np.full(3, 2.0)],
+                                    gt_scale=[np.ones(3)] * 3, gt_symmetric=[True, False, False], **pose)
+    points = np.array([[-10.0, -10.0, -10.0], [10.0, 10.0, 10.0]])
+    matches = accumulator.matches(points, has_pred_scale=True, has_gt_scale=True)
+    np.testing.assert_allclose(matches.volume_ratio_symmetric, [0.125])  # half of each axis
+    np.testing.assert_allclose(matches.volume_ratio_asymmetric, [1.0, 8.0])
+    overall = aggregate({0: matches}, {0: 34.6}, {0: False})["overall"]
+    assert overall["mean_volume_ratio_symmetric"] == pytest.approx(0.125)
+    assert overall["mean_volume_ratio_asymmetric"] == pytest.approx(4.5)
+    # Without a predicted scale neither group has a ratio.
+    unscaled = _ClassAccumulator(num_annotations=3, scores=[np.array([0.9, 0.8, 0.7])],
+                                 true_positives=[np.ones(3, dtype=bool)], pred_scale=[np.ones(3)] * 3,
+                                 gt_scale=[np.ones(3)] * 3, gt_symmetric=[True, False, False], **pose)
+    plain = unscaled.matches(points, has_pred_scale=False, has_gt_scale=False)
+    assert plain.volume_ratio_symmetric.size == plain.volume_ratio_asymmetric.size == 0
+
+
+def test_class_matches_refuse_more_grouped_volume_ratios_than_volume_ratios():
+    with pytest.raises(ValueError, match="together cannot exceed volume_ratio"):
+        ClassMatches(2, scores=[0.9, 0.8], true_positives=[True, True], add=[1.0, 2.0], add_s=[1.0, 2.0],
+                     rotation_error=[1.0, 1.0], translation_error=[1.0, 1.0], projection_error=[1.0, 1.0],
+                     size_error=[1.0, 1.0], volume_ratio=[1.0, 1.0], volume_ratio_symmetric=[1.0],
+                     volume_ratio_asymmetric=[1.0, 1.0])
