@@ -77,11 +77,12 @@ class ClassMatches:
         size_error: (M,) or (0,) without a predicted scale: mean over the three
             axes of |predicted - true size| / true size, percent.
         volume_ratio: (M,) or (0,): predicted / true volume (unitless).
-        volume_ratio_symmetric: (K,): ``volume_ratio`` of the K matched
-            instances of symmetric objects (instance flags, so that a class
-            joining several objects is covered), or (0,).
-        volume_ratio_asymmetric: (M - K,): ``volume_ratio`` of the other matched
-            instances, or (0,). A collapse of the size can hit either group.
+        symmetric: (M,) bool, whether each matched instance is of a symmetric
+            object (instance flags, so that a class joining several objects is
+            covered), or (0,) when not known.
+    ``volume_ratio_symmetric`` and ``volume_ratio_asymmetric`` are the
+    ``volume_ratio`` of the matched instances of symmetric objects and of the
+    others ((0,) without ratios or flags): a collapse of the size can hit either.
     """
 
     num_annotations: int
@@ -94,8 +95,7 @@ class ClassMatches:
     projection_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
     size_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
     volume_ratio: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    volume_ratio_symmetric: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    volume_ratio_asymmetric: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    symmetric: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
     def __post_init__(self):
         self.scores = _vector(self.scores)
@@ -113,25 +113,30 @@ class ClassMatches:
                     f"{name} must have one value per matched detection ({matched}), got {values.shape[0]}."
                 )
             setattr(self, name, values)
-        for name in ("size_error", "volume_ratio"):
-            values = _vector(getattr(self, name))
+        for name, dtype in (("size_error", np.float64), ("volume_ratio", np.float64), ("symmetric", bool)):
+            values = _vector(getattr(self, name), dtype)
             if values.shape[0] not in (0, matched):
                 raise ValueError(
                     f"{name} must have one value per matched detection ({matched}) or none, got {values.shape[0]}."
                 )
             setattr(self, name, values)
-        self.volume_ratio_symmetric = _vector(self.volume_ratio_symmetric)
-        self.volume_ratio_asymmetric = _vector(self.volume_ratio_asymmetric)
-        grouped = self.volume_ratio_symmetric.shape[0] + self.volume_ratio_asymmetric.shape[0]
-        if grouped > self.volume_ratio.shape[0]:
-            raise ValueError(
-                f"volume_ratio_symmetric ({self.volume_ratio_symmetric.shape[0]}) and volume_ratio_asymmetric "
-                f"({self.volume_ratio_asymmetric.shape[0]}) together cannot exceed volume_ratio "
-                f"({self.volume_ratio.shape[0]}).")
         if not 0 <= matched <= self.num_annotations:
             raise ValueError(
                 f"{matched} matched detections cannot exceed the {self.num_annotations} annotations."
             )
+
+    @property
+    def volume_ratio_symmetric(self) -> np.ndarray:
+        return self._volume_ratio_of(True)
+
+    @property
+    def volume_ratio_asymmetric(self) -> np.ndarray:
+        return self._volume_ratio_of(False)
+
+    def _volume_ratio_of(self, symmetric: bool) -> np.ndarray:
+        if self.volume_ratio.size == 0 or self.symmetric.size == 0:
+            return np.zeros(0)
+        return self.volume_ratio[self.symmetric == symmetric]
 
 
 def size_errors(scale_pred, scale_true):

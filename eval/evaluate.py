@@ -67,7 +67,6 @@ class _ClassAccumulator:
         # Without a predicted scale the size is the prior's: no size figure.
         size_error, volume_ratio = (size_errors(scale, np.ones_like(scale) if scale_gt is None else scale_gt)
                                     if has_pred_scale else (np.zeros(0), np.zeros(0)))
-        symmetric = np.array(self.gt_symmetric, dtype=bool) if has_pred_scale else np.zeros(0, dtype=bool)
         return ClassMatches(
             self.num_annotations, scores, hits,
             add=metrics.add(R_pred, t_pred, R_gt, t_gt, points, scale, scale_gt),
@@ -77,7 +76,7 @@ class _ClassAccumulator:
             projection_error=metrics.projection_error_2d(
                 R_pred, t_pred, R_gt, t_gt, points, np.array(self.camera), scale, scale_gt),
             size_error=size_error, volume_ratio=volume_ratio,
-            volume_ratio_symmetric=volume_ratio[symmetric], volume_ratio_asymmetric=volume_ratio[~symmetric],
+            symmetric=np.array(self.gt_symmetric, dtype=bool),
         )
 
 

@@ -87,9 +87,8 @@ def test_the_volume_ratio_is_split_by_each_instances_symmetry_and_aggregated_per
     assert plain.volume_ratio_symmetric.size == plain.volume_ratio_asymmetric.size == 0
 
 
-def test_class_matches_refuse_more_grouped_volume_ratios_than_volume_ratios():
-    with pytest.raises(ValueError, match="together cannot exceed volume_ratio"):
+def test_class_matches_refuse_symmetry_flags_that_do_not_match_the_detections():
+    with pytest.raises(ValueError, match=r"symmetric must have one value per matched detection \(2\) or none, got 1"):
         ClassMatches(2, scores=[0.9, 0.8], true_positives=[True, True], add=[1.0, 2.0], add_s=[1.0, 2.0],
                      rotation_error=[1.0, 1.0], translation_error=[1.0, 1.0], projection_error=[1.0, 1.0],
-                     size_error=[1.0, 1.0], volume_ratio=[1.0, 1.0], volume_ratio_symmetric=[1.0],
-                     volume_ratio_asymmetric=[1.0, 1.0])
+                     size_error=[1.0, 1.0], volume_ratio=[1.0, 1.0], symmetric=[True])
