@@ -216,6 +216,13 @@ def _depth_group(depth, error, part):
             "z": float(np.abs(error[part]).mean()), "z_bias": float(error[part].mean())}
 
 
+def depth_thirds(depth) -> dict:
+    """{band: indices into ``depth`` (N,)} of each third of the images by their true depth
+    (``DEPTH_BANDS``: near to far; ties keep their order)."""
+    order = np.argsort(depth, kind="stable")
+    return dict(zip(DEPTH_BANDS, np.array_split(order, len(DEPTH_BANDS))))
+
+
 def depth_bands(truth, head, anchors):
     """The depth's error in each third of the images by their true depth (``DEPTH_BANDS``: near to far):
     per band its true depths' ``range`` (min, max), ``images``, mean absolute depth error ``z`` and
@@ -225,9 +232,8 @@ def depth_bands(truth, head, anchors):
     without a positive anchor (NaN) are left out."""
     kept, depth, error = _depth_errors(truth, head)
     anchors = np.asarray(anchors)[kept]
-    order = np.argsort(depth, kind="stable")
     bands = {}
-    for name, part in zip(DEPTH_BANDS, np.array_split(order, len(DEPTH_BANDS))):
+    for name, part in depth_thirds(depth).items():
         if len(part) == 0:
             bands[name] = {"range": None, "images": 0, "z": None, "z_bias": None, "anchors": None}
             continue
@@ -279,9 +285,8 @@ def pose_limits(truth_r, head_r, truth_t, head_t, labels, points, thresholds, sy
                                         for name, values in passed.items()}}
 
     rows = np.flatnonzero(kept)
-    by_depth = rows[np.argsort(truth_t[rows, 2], kind="stable")]
-    return dict(shares(rows), depth_bands={band: shares(part) for band, part in
-                                           zip(DEPTH_BANDS, np.array_split(by_depth, len(DEPTH_BANDS)))})
+    return dict(shares(rows), depth_bands={band: shares(rows[part])
+                                           for band, part in depth_thirds(truth_t[rows, 2]).items()})
 
 
 def translation_errors(truth, head):
