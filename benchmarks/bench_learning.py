@@ -99,6 +99,12 @@ VARIANTS = {
     # next: the depth as a log-factor of each anchor's own depth, as the box deltas are anchor-relative.
     "anchor_depth": dict(flags=["--loss-points", "mesh", "--depth", "anchor"], paper=None,
                          what="the recipe, the translation head's depth a log-factor of its anchor's depth"),
+    # The box head reads the object's apparent size relative to its anchor: the depth as a log-factor of
+    # the depth at which the object fills its predicted box leaves the depth head the factor that the
+    # object's shape and turn give the box, the same at every depth.
+    "box_depth": dict(flags=["--loss-points", "cube", "--depth", "box"], paper=None,
+                      what="the recipe, the translation head's depth a log-factor of the depth at which the "
+                           "object fills its predicted box"),
     # The pose loss is a mean over positive anchors, of which an object near the camera has several times
     # more than a far one (python benchmark.py probe counts them per depth): every object alike.
     "instance_weighting": dict(flags=["--loss-points", "mesh", "--pose-weighting", "instance"], paper=None,

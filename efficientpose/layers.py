@@ -215,6 +215,37 @@ class AnchorDepth(_AnchorLayer):
 
 
 @keras.saving.register_keras_serializable(package=_PACKAGE)
+class BoxDepth(AnchorDepth):
+    """The depth of ``depth_form="box"``: a log-factor of the depth at which the object fills its predicted box.
+
+    As ``AnchorDepth``, with the side ``sqrt(w * h)`` of the box that the box head predicts at the
+    anchor (``RegressBoxes`` of its deltas) in place of the anchor's own. The box head reads the
+    object's apparent size relative to its anchor; with it the depth head is left the factor that
+    the object's shape and turn give its box, which does not change with the depth. The box deltas
+    pass no gradient from here: the box loss alone trains them.
+
+    Args:
+        image_size: int. Side of the network input, pixels.
+        depth_reference: float. An object size in dataset units (mm for Linemod): the depth at
+            ``raw_z = 0`` is that of an object this large filling the predicted box.
+        anchor_params: AnchorParameters (or its dict) or None for the defaults.
+    Inputs: [raw translation (B, A, 3) = (dx, dy, raw_z),
+             camera (B, 6) = [fx, fy, cx, cy, translation_scale_norm, image_scale],
+             box deltas (B, A, 4) = (ty, tx, th, tw)].
+    Output: (B, A, 3) = (dx, dy, tz).
+    """
+
+    def call(self, inputs):
+        raw, camera, deltas = inputs
+        deltas = ops.stop_gradient(deltas)
+        # sqrt(w * h) of the predicted box is the anchor's side times exp((th + tw) / 2): a nearer
+        # (larger) object is the same factor nearer, so that log-factor is subtracted from raw_z.
+        log_size = (deltas[..., 2] + deltas[..., 3]) / 2.0
+        log_factor = ops.clip(raw[..., 2] - log_size, -self.MAX_LOG_FACTOR, self.MAX_LOG_FACTOR)
+        return super().call([ops.stack([raw[..., 0], raw[..., 1], log_factor], axis=-1), camera])
+
+
+@keras.saving.register_keras_serializable(package=_PACKAGE)
 class CalculateTxTy(keras.layers.Layer):
     """Back-projects the 2D centre and depth into a camera-frame translation.
 

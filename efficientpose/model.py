@@ -20,6 +20,7 @@ from efficientpose.bifpn import build_bifpn
 from efficientpose.heads import Head
 from efficientpose.layers import (
     AnchorDepth,
+    BoxDepth,
     CalculateTxTy,
     ClipBoxes,
     FilterDetections,
@@ -98,6 +99,9 @@ def _training_graph(cfg: ModelConfig):
     if cfg.depth_form == "anchor":
         raw_translation = AnchorDepth(size, cfg.depth_reference, name="translation_depth", **_FLOAT32)(
             [raw_translation, camera])
+    elif cfg.depth_form == "box":
+        raw_translation = BoxDepth(size, cfg.depth_reference, name="translation_depth", **_FLOAT32)(
+            [raw_translation, camera, concat["box"]])
     xy_tz = RegressTranslation(size, name="translation_regression", **_FLOAT32)(raw_translation)
     translation = CalculateTxTy(name="translation", **_FLOAT32)([xy_tz, camera])
     pose = [concat["rotation"]]

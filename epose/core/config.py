@@ -42,8 +42,9 @@ SCALE_ACTIVATIONS = ("linear", "exp_offset")
 # Rotation head widths by form name: the original's axis-angle / pi, the continuous 6D form.
 ROTATION_PARAMETERS = {"axis_angle": 3, "6d": 6}
 # Forms of the translation head's depth: the original's raw value times translation_scale_norm,
-# or a log-factor of each anchor's own depth (``efficientpose.layers.AnchorDepth``).
-DEPTH_FORMS = ("raw", "anchor")
+# a log-factor of each anchor's own depth (``efficientpose.layers.AnchorDepth``), or one of the depth
+# at which the object fills the box predicted at the anchor (``efficientpose.layers.BoxDepth``).
+DEPTH_FORMS = ("raw", "anchor", "box")
 
 # The original's training defaults. They live here, free of TensorFlow, so that a
 # command line is checked (and refused) before TensorFlow is imported.
@@ -87,8 +88,9 @@ class ModelConfig:
         depth_form: str. The translation head's depth: ``"raw"`` (the
             original's: the head's value times ``translation_scale_norm``) or
             ``"anchor"`` (the head's value is the log of a factor of the depth
-            at which an object of ``depth_reference`` fills its anchor).
-        depth_reference: float. With ``depth_form="anchor"``: an object size
+            at which an object of ``depth_reference`` fills its anchor) or
+            ``"box"`` (the same with the box predicted at the anchor).
+        depth_reference: float. With ``depth_form="anchor"`` or ``"box"``: an object size
             in dataset units (mm for Linemod), best that of the dataset's objects.
         score_threshold: float. Minimum class score kept by the prediction model.
         max_detections: int. Detections per image after NMS (padded with -1).

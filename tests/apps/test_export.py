@@ -132,11 +132,12 @@ def test_onnx_parity_and_inference_cli(model, inputs, tmp_path):
 
 
 @needs_onnx
-def test_onnx_parity_of_the_anchor_depth_form(inputs, tmp_path):
+@pytest.mark.parametrize("form", ["anchor", "box"])
+def test_onnx_parity_of_the_relative_depth_forms(form, inputs, tmp_path):
     from tests._inference_fixture import tiny_model
 
-    model = tiny_model(depth_form="anchor", depth_reference=120.0)
-    loaded = ExportedModel(export.export_model(model, "onnx", tmp_path / "anchor.onnx"))
+    model = tiny_model(depth_form=form, depth_reference=120.0)
+    loaded = ExportedModel(export.export_model(model, "onnx", tmp_path / f"{form}.onnx"))
     reference = model.predict_detections(*inputs)
     assert_parity(loaded.predict(*inputs), reference)
 

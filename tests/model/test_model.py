@@ -5,6 +5,7 @@ import math
 import keras
 import numpy as np
 import pytest
+import tensorflow as tf
 
 import efficientpose as ep
 from epose.core.anchors import (
@@ -19,6 +20,7 @@ from epose.core.anchors import (
 from efficientpose.layers import (
     AnchorDepth,
     BatchNormalization,
+    BoxDepth,
     CalculateTxTy,
     FilterDetections,
     RegressBoxes,
@@ -152,13 +154,43 @@ def test_anchor_depth_is_the_depth_at_which_the_reference_size_fills_the_anchor_
     assert np.isfinite(np.asarray(AnchorDepth(size, reference)([raw, camera]))).all()
 
 
-def test_the_anchor_depth_adds_no_weights_and_the_raw_form_is_the_originals_graph():
+def test_box_depth_is_the_anchor_depth_of_the_predicted_box_and_trains_the_depth_head_only():
+    size, reference = 128, 150.0
+    anchors, _ = anchors_for_shape((size, size))
+    rng = np.random.default_rng(0)
+    raw = rng.normal(0.0, 0.3, (1, len(anchors), 3)).astype(np.float32)
+    deltas = rng.normal(0.0, 0.3, (1, len(anchors), 4)).astype(np.float32)
+    camera = np.array([[600.0, 500.0, 20.0, 5.0, 1000.0, 0.5]], np.float32)
+    depth = np.asarray(BoxDepth(size, reference)([raw, camera, deltas]))
+    np.testing.assert_array_equal(depth[..., :2], raw[..., :2])
+    # The object of the reference size at raw_z = 0 fills the predicted box (side sqrt(w * h)).
+    boxes = np.asarray(RegressBoxes(size)(deltas))[0]
+    sides = np.sqrt((boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1]))
+    t = np.asarray(CalculateTxTy()([RegressTranslation(size)(depth), camera]))[0]
+    np.testing.assert_allclose(600.0 * 0.5 * reference * np.exp(raw[0, :, 2]) / t[:, 2], sides, rtol=1e-4)
+    # With the deltas at zero the predicted box is the anchor: the anchor form's depth.
+    np.testing.assert_allclose(
+        np.asarray(BoxDepth(size, reference)([raw, camera, np.zeros_like(deltas)])),
+        np.asarray(AnchorDepth(size, reference)([raw, camera])), rtol=1e-6)
+    # The depth's gradient reaches the depth head's value, never the box deltas.
+    raw_t, deltas_t = tf.Variable(raw), tf.Variable(deltas)
+    with tf.GradientTape() as tape:
+        total = tf.reduce_sum(BoxDepth(size, reference)([raw_t, camera, deltas_t])[..., 2])
+    grad_raw, grad_deltas = tape.gradient(total, [raw_t, deltas_t])
+    assert np.abs(np.asarray(grad_raw)[..., 2]).min() > 0
+    assert grad_deltas is None or not np.asarray(grad_deltas).any()
+
+
+@pytest.mark.parametrize("form", ["anchor", "box"])
+def test_the_relative_depths_add_no_weights_and_the_raw_form_is_the_originals_graph(form):
     raw = ep.build_efficientpose(0, 1, input_size=128)
-    anchor = ep.build_efficientpose(0, 1, input_size=128, depth_form="anchor", depth_reference=90.0)
+    relative = ep.build_efficientpose(0, 1, input_size=128, depth_form=form, depth_reference=90.0)
     assert "translation_depth" not in [layer.name for layer in raw.layers]
-    assert anchor.get_layer("translation_depth").depth_reference == 90.0
-    assert [w.shape for w in raw.weights] == [w.shape for w in anchor.weights]  # the same weight file fits
-    assert anchor.config.to_dict()["depth_form"] == "anchor"
+    assert type(relative.get_layer("translation_depth")) is {"anchor": AnchorDepth, "box": BoxDepth}[form]
+    assert relative.get_layer("translation_depth").depth_reference == 90.0
+    # The same weight file fits: Keras stores weights by their path, which the form does not change.
+    assert {w.path: w.shape for w in raw.weights} == {w.path: w.shape for w in relative.weights}
+    assert relative.config.to_dict()["depth_form"] == form
 
 
 def test_anchor_assignment_rules():
@@ -248,7 +280,7 @@ def test_prediction_view_saves_and_loads_without_custom_objects(tiny_scale_model
 
 @pytest.mark.parametrize("layer", [
     RegressBoxes(256), RegressTranslation(128), CalculateTxTy(), ScaleActivation("exp_offset", 0.3),
-    AnchorDepth(128, 155.0),
+    AnchorDepth(128, 155.0), BoxDepth(256, 90.0),
     FilterDetections(score_threshold=0.3, max_detections=7, nms_threshold=0.4, class_specific_filter=False),
 ])
 def test_custom_layers_round_trip_their_config(layer):

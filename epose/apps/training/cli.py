@@ -131,7 +131,8 @@ def _epose_options(parser):
                         help="form of the translation head's depth: raw (original: the head's value times "
                              "the translation scale) or anchor (the log of a factor of the depth at which an "
                              "object of the dataset's mean diameter fills the anchor, as the box deltas are "
-                             "anchor-relative)")
+                             "anchor-relative) or box (the same with the box that the box head predicts at "
+                             "the anchor)")
     parser.add_argument("--loss-points", choices=("mesh", "cube"), default=None,
                         help="loss points: mesh samples (original; the default for Linemod and Occlusion) "
                              "or the 8 cube corners (ePose; the default with --one-class, nuScenes and KITTI)")
