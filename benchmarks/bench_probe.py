@@ -24,7 +24,9 @@ middle, far). Which head keeps the poses from ADD: the share of images whose
 pose from the two heads (the same averages) passes ADD(-S) at 10 % of the
 diameter, and the share that would pass with the true rotation (only the
 translation's error left) or with the true translation (only the rotation's), over all
-images and in each third by their true depth.
+images and in each third by their true depth. How well the object's size in pixels is read:
+by the box head (the side of its predicted box) and by the depth (the side an object of the true size
+would have at the predicted depth), per third of the images by their true depth.
 
     python benchmark.py probe --weights RUN [--at best|last|init] [--ridge 10] [--json probe.json]
 """
@@ -84,13 +86,14 @@ def _features(model, generator, image_size, num_rotation_parameters):
     """Per image with one object, as arrays by name: ``features`` (N, levels x width), ``rotation`` (N, 3, 3,
     the true one), ``head`` (N, 3, 3, the head's rotation), ``translation`` (N, 2, 3: the true one and the
     head's, dataset units), ``anchors`` (N,: positive anchors), ``level`` (N,: the pyramid level that holds
-    most of them, 0 for P3 to 4 for P7, -1 without one) and ``label`` (N,: the object's class).
+    most of them, 0 for P3 to 4 for P7, -1 without one), ``label`` (N,: the object's class) and ``box_side``
+    (N, 2: the side sqrt(w * h) of the true box and the mean of the predicted ones, network-input pixels).
 
     The features are read at the pyramid cell of the object's box centre; the head's rotation is the
     mean over the object's positive anchors of its prediction there (the rotation mean: the nearest
     rotation to the mean matrix).
     """
-    vectors, rotations, heads, translations, anchors, main_levels, labels = [], [], [], [], [], [], []
+    vectors, rotations, heads, translations, anchors, main_levels, labels, sides = [], [], [], [], [], [], [], []
     levels_of = anchor_levels(generator.translation_anchors)
     for levels, images in single_object_images(model, generator, num_rotation_parameters):
         for n, image in enumerate(images):
@@ -108,9 +111,11 @@ def _features(model, generator, image_size, num_rotation_parameters):
             anchors.append(len(image["positive"]))
             main_levels.append(main_level(image["positive"], levels_of))
             labels.append(image["label"])
+            sides.append((np.sqrt((x1 - x0) * (y1 - y0)), image["run_box_side"]))
     return {"features": np.array(vectors), "rotation": np.array(rotations), "head": np.array(heads),
             "translation": np.array(translations).reshape(-1, 2, 3), "anchors": np.array(anchors, np.int64),
-            "level": np.array(main_levels, np.int64), "label": np.array(labels, np.int64)}
+            "level": np.array(main_levels, np.int64), "label": np.array(labels, np.int64),
+            "box_side": np.array(sides, np.float64).reshape(-1, 2)}
 
 
 def anchor_levels(translation_anchors):
@@ -181,6 +186,7 @@ def _split_figures(split, view):
             "translation_error": translation_errors(truth, head),
             "depth_bands": depth_bands(truth, head, split["anchors"]),
             "depth_levels": depth_levels(truth, head, split["level"]),
+            "size_reading": size_reading(truth, head, split["box_side"]),
             "pose_limits": pose_limits(split["rotation"], split["head"], truth, head, split["label"], view.points,
                                        thresholds, view.symmetric())}
 
@@ -250,6 +256,38 @@ def depth_levels(truth, head, levels):
     kept, depth, error = _depth_errors(truth, head, levels >= 0)
     levels = levels[kept]
     return {f"P{level + 3}": _depth_group(depth, error, levels == level) for level in np.unique(levels)}
+
+
+def size_reading(truth, head, sides):
+    """How well the box head and the translation head's depth read the object's size in pixels, in each
+    third of the images by their true depth (``DEPTH_BANDS``: near to far) and over all (``all``).
+
+    The depth is told from the object's apparent size: an object of true box side s (network-input
+    pixels) at depth z, put at the predicted depth z', would look s * z / z' large. Per group:
+    ``images``, the true box's mean side ``side``, the box head's mean absolute side error ``box_px``
+    and relative error ``box_relative`` (|s' / s - 1|), and the depth's as the same two figures,
+    ``depth_px`` (|s * z / z' - s|) and ``depth_relative`` (|z' / z - 1|). A box head that reads the
+    size better than the depth does is what ``--depth box`` builds on.
+
+    Args:
+        truth, head: (N, 3) translations, dataset units. sides: (N, 2) the true box's side and the
+            predicted boxes' mean side, network-input pixels.
+    Images without a prediction (NaN) or a non-positive predicted depth are left out.
+    """
+    truth, head, sides = (np.asarray(a, np.float64) for a in (truth, head, sides))
+    kept = np.isfinite(head).all(axis=1) & np.isfinite(sides).all(axis=1) & (head[:, 2] > 0)
+    z, z_head, side, side_head = truth[kept, 2], head[kept, 2], sides[kept, 0], sides[kept, 1]
+
+    def group(part):
+        if len(part) == 0:
+            return {"images": 0, **dict.fromkeys(("side", "box_px", "box_relative", "depth_px", "depth_relative"))}
+        return {"images": int(len(part)), "side": float(side[part].mean()),
+                "box_px": float(np.abs(side_head[part] - side[part]).mean()),
+                "box_relative": float(np.abs(side_head[part] / side[part] - 1.0).mean()),
+                "depth_px": float(np.abs(side[part] * z[part] / z_head[part] - side[part]).mean()),
+                "depth_relative": float(np.abs(z_head[part] / z[part] - 1.0).mean())}
+
+    return {"all": group(np.arange(len(z))), **{band: group(part) for band, part in depth_thirds(z).items()}}
 
 
 def pose_limits(truth_r, head_r, truth_t, head_t, labels, points, thresholds, symmetric):
@@ -330,6 +368,9 @@ def main(argv=None):
             f"{level} {values['images']} images ({values['range'][0]:.0f}-{values['range'][1]:.0f}): "
             f"error {values['z']:.1f}, bias {values['z_bias']:+.1f}"
             for level, values in results["depth_levels"][split].items()))
+        print("  the object's size in pixels, read by the box head / by the depth: " + "; ".join(
+            f"{band} (side {values['side']:.1f} px) {values['box_px']:.2f} / {values['depth_px']:.2f} px"
+            for band, values in results["size_reading"][split].items() if values["images"]))
         limits = results["pose_limits"][split]
         if limits["images"]:
             print(f"  ADD(-S) at {POSE_THRESHOLD:.0%} of the diameter of the heads' averaged pose: "

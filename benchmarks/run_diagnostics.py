@@ -12,6 +12,8 @@ import json
 
 import numpy as np
 
+from epose.core.anchors import bbox_transform_inv
+
 AT = ("best", "last", "init")
 
 
@@ -58,12 +60,14 @@ def write_results(results, path) -> None:
 
 def head_inputs_model(model):
     """A Keras model of the same inputs whose outputs are the five BiFPN levels that the rotation head
-    reads, (B, H_l, W_l, C) for P3..P7, then the ``transformation`` output."""
+    reads, (B, H_l, W_l, C) for P3..P7, then the ``transformation`` and the ``regression`` (box deltas)
+    outputs."""
     import keras
 
     node = model.get_layer("rotation_net")._inbound_nodes[0]
     pyramid = node.input_tensors[0] if isinstance(node.input_tensors[0], (list, tuple)) else node.input_tensors
-    return keras.Model(model.inputs, [*pyramid, model.get_layer("transformation").output])
+    return keras.Model(model.inputs, [*pyramid, model.get_layer("transformation").output,
+                                      model.get_layer("regression").output])
 
 
 def nearest_rotations(matrices):
@@ -102,7 +106,9 @@ def single_object_images(model, generator, num_rotation_parameters, augment_seed
     dataset units),
     ``positive`` (int array: its positive anchors), ``targets`` (A, T + 3, its transformation
     targets), ``run_head`` (3, 3: the model's own rotation averaged over the positive anchors, NaN
-    without one) and ``run_translation`` (3: the model's translation averaged over them, NaN without one).
+    without one), ``run_translation`` (3: the model's translation averaged over them, NaN without one)
+    and ``run_box_side`` (the mean over them of the side sqrt(w * h) of the box the model predicts there,
+    network-input pixels, NaN without one).
 
     With ``augment_seed`` the generator's augmentation draws from a generator seeded by
     (``augment_seed``, image index), so that a rerun sees the same images.
@@ -128,7 +134,7 @@ def single_object_images(model, generator, num_rotation_parameters, augment_seed
                            "rotation": Rotation.from_rotvec(annotations[0]["rotations"][0][:3]).as_matrix()})
         if not images:
             continue
-        *levels, transformation = both.predict_on_batch([np.stack([inputs[0][0] for inputs in inputs_of]),
+        *levels, transformation, regression = both.predict_on_batch([np.stack([inputs[0][0] for inputs in inputs_of]),
                                                          np.stack([inputs[1][0] for inputs in inputs_of])])
         for n, image in enumerate(images):
             predicted = transformation[n][image["positive"], :num_rotation_parameters]
@@ -136,4 +142,7 @@ def single_object_images(model, generator, num_rotation_parameters, augment_seed
             # The translation is the output's last three columns, after the rotation [and the scale].
             translations = transformation[n][image["positive"], -3:]
             image["run_translation"] = translations.mean(axis=0) if len(translations) else np.full(3, np.nan)
+            boxes = bbox_transform_inv(generator.anchors[image["positive"]], regression[n][image["positive"]])
+            sides = np.sqrt((boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1]))
+            image["run_box_side"] = float(sides.mean()) if len(sides) else float("nan")
         yield levels, images

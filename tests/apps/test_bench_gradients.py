@@ -81,6 +81,9 @@ def test_a_tiny_run_gives_each_term_its_gradient_on_the_shared_layers(tmp_path, 
     assert [bands[name]["images"] for name in ("near", "middle", "far")] == [2, 2, 1]
     assert all(bands[name]["anchors"] >= 1 for name in bands)
     assert sum(level["images"] for level in probe["depth_levels"]["train"].values()) == 5
+    # The predicted boxes are decoded from the model's own deltas at the positive anchors.
+    reading = probe["size_reading"]["train"]["all"]
+    assert reading["images"] == 5 and reading["side"] > 0 and reading["box_px"] >= 0
     assert "linear readout" in capsys.readouterr().out
 
     # A fresh head on the run's frozen features, the training images augmented.

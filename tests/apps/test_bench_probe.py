@@ -6,7 +6,7 @@ from scipy.spatial.transform import Rotation
 
 from benchmarks.bench_probe import (anchor_levels, depth_bands, depth_levels, head_errors, main_level,
                                     nearest_rotations, pose_limits, readout_errors, ridge_readout,
-                                    rotation_distribution, translation_errors)
+                                    rotation_distribution, size_reading, translation_errors)
 
 
 def test_nearest_rotations_are_rotations_and_keep_a_rotation():
@@ -154,3 +154,29 @@ def test_pose_limits_tell_which_head_keeps_a_pose_from_add():
                         {0: False})
     empty_shares = {"images": 0, "heads": None, "true_rotation": None, "true_translation": None}
     assert empty == dict(empty_shares, depth_bands={band: empty_shares for band in ("near", "middle", "far")})
+
+
+def test_size_reading_compares_the_box_sides_with_the_sizes_that_the_depths_imply():
+    depth = np.array([400.0, 500.0, 800.0, 900.0, 1100.0, 1200.0, 700.0])
+    truth = np.column_stack([np.zeros(7), np.zeros(7), depth])
+    side = 30000.0 / depth  # px: the object's box shrinks as 1 / depth
+    # The depth 10 % too far everywhere (the object would look 1 / 1.1 as large); the box 2 px too large.
+    head = truth * [1.0, 1.0, 1.1]
+    head[6] = np.nan  # no prediction: left out
+    sides = np.column_stack([side, side + 2.0])
+    reading = size_reading(truth, head, sides)
+    assert [reading[band]["images"] for band in ("all", "near", "middle", "far")] == [6, 2, 2, 2]
+    near = side[:2]
+    assert reading["near"]["side"] == pytest.approx(near.mean())
+    assert reading["near"]["box_px"] == pytest.approx(2.0)
+    assert reading["near"]["box_relative"] == pytest.approx(np.mean(2.0 / near))
+    assert reading["near"]["depth_px"] == pytest.approx(np.mean(near - near / 1.1))
+    assert reading["all"]["depth_relative"] == pytest.approx(0.1)
+    # The same relative depth error is fewer pixels on a farther, smaller object.
+    assert reading["near"]["depth_px"] > reading["far"]["depth_px"]
+    # A depth at or behind the camera tells no size: left out, not a division by zero.
+    head[0, 2] = 0.0
+    assert size_reading(truth, head, sides)["all"]["images"] == 5
+    empty = size_reading(truth[:1], head[:1], sides[:1])["far"]
+    assert empty == {"images": 0, "side": None, "box_px": None, "box_relative": None, "depth_px": None,
+                     "depth_relative": None}
