@@ -211,19 +211,20 @@ def test_tracing_the_step_before_fit_leaves_every_variable_as_it_was():
     assert not all(np.array_equal(a, b) for a, b in zip(weights, values(training.trainable_variables)))
 
 
-def test_depth_option_builds_the_anchor_depth_with_the_datasets_mean_diameter(tmp_path):
+@pytest.mark.parametrize("form", ["anchor", "box"])
+def test_depth_option_builds_the_relative_depth_with_the_datasets_mean_diameter(form, tmp_path):
     from epose.apps.training.network import create_model
     from epose.apps.training.run import create_generators
     from tests._linemod_fixture import make_linemod
 
     make_linemod(str(tmp_path), object_ids=(1,), num_images=4, seed=0)
     assert cli.parse_args(["linemod", str(tmp_path)]).depth == "raw"  # the original's, with a dataset
-    args = cli.parse_args(["--phi", "0", "--image-size", "128", "--depth", "anchor", "linemod", str(tmp_path),
+    args = cli.parse_args(["--phi", "0", "--image-size", "128", "--depth", form, "linemod", str(tmp_path),
                            "--object-id", "1"])
     generator = create_generators(args)["train"]
     model = create_model(args, generator)
     diameter = generator.get_objects_diameter_dict()[0]
-    assert model.config.depth_form == "anchor" and model.config.depth_reference == pytest.approx(diameter)
+    assert model.config.depth_form == form and model.config.depth_reference == pytest.approx(diameter)
     with pytest.raises(SystemExit):
         cli.parse_args(["--depth", "log", "linemod", str(tmp_path)])
 
