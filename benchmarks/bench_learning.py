@@ -12,11 +12,12 @@ Written to ``--out``: ``learning.json`` (held-out figures per variant, the
 curve, the exact ``train.py`` command) and ``learning.png`` (the curves).
 
     python benchmark.py learning [--minutes 30] [--steps N] [--variant base ...] [--recipe current|full_circle]
-        [--images N] [--out DIR] [--full]
+        [--images N] [--image-size PX] [--out DIR] [--full]
 
 The CPU protocol trains at 256 px, batch 4, on 800 training images (200
 held out); ``--full`` is the 512 px protocol for a GPU (1600 / 400 images,
-batch 8). ``--images N`` renders N images instead, the held-out ones as many.
+batch 8). ``--images N`` renders N images instead, the held-out ones as many;
+``--image-size PX`` trains and evaluates at another input size on the same images.
 """
 
 from __future__ import annotations
@@ -377,6 +378,16 @@ def with_images(protocol, images):
     return dict(protocol, num_images=images, train_fraction=1 - held_out_images(protocol) / images)
 
 
+def protocol_of(args) -> dict:
+    """The protocol of parsed options: ``PROTOCOLS``' cpu or full one, named, with ``--images`` and
+    ``--image-size`` applied."""
+    name = "full" if args.full else "cpu"
+    protocol = dict(with_images(PROTOCOLS[name], args.images), name=name)
+    if args.image_size is not None:
+        protocol["image_size"] = args.image_size
+    return protocol
+
+
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(prog="python benchmark.py learning", description=__doc__.split("\n\n")[0])
     parser.add_argument("--minutes", type=float, default=30.0, help="training budget per variant (default 30)")
@@ -391,6 +402,9 @@ def parse_args(argv=None):
     parser.add_argument("--images", type=int, default=None, metavar="N",
                         help="images of the bunny to render (default 1000, 2000 with --full); the held-out "
                              "images stay as many (200, 400 with --full), the others train")
+    parser.add_argument("--image-size", type=int, default=None, metavar="PX",
+                        help="side of the network input, a multiple of 128 (default 256, 512 with --full); the "
+                             "data are the same images at any size")
     parser.add_argument("--seed", type=int, default=0, help="seed of the data, the weights and the order")
     parser.add_argument("--steps", type=int, default=None,
                         help="length of the learning-rate schedule in steps (whole epochs); default: what a probe "
@@ -400,6 +414,8 @@ def parse_args(argv=None):
         parser.error(f"--minutes must be > 0, got {args.minutes}")
     if args.steps is not None and args.steps < 1:
         parser.error(f"--steps must be >= 1, got {args.steps}")
+    if args.image_size is not None and (args.image_size < 128 or args.image_size % 128):
+        parser.error(f"--image-size must be a multiple of 128 (for example 384), got {args.image_size}")
     held_out = held_out_images(PROTOCOLS["full" if args.full else "cpu"])
     if args.images is not None and args.images <= held_out:
         parser.error(f"--images must be more than the {held_out} held-out images, got {args.images}")
@@ -413,8 +429,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    protocol = dict(with_images(PROTOCOLS["full" if args.full else "cpu"], args.images),
-                    name="full" if args.full else "cpu")
+    protocol = protocol_of(args)
     report_path = out / "learning.json"
     report = json.loads(report_path.read_text()) if report_path.is_file() else {"variants": {}}
     for name in args.variant or ["base"]:

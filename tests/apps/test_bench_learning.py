@@ -46,6 +46,13 @@ def test_options_default_to_the_base_variant_and_refuse_a_zero_budget(capsys):
     with pytest.raises(SystemExit):
         bench_learning.parse_args(["--steps", "0"])
     assert "--steps must be >= 1" in capsys.readouterr().err
+    assert bench_learning.protocol_of(args) == dict(bench_learning.PROTOCOLS["cpu"], name="cpu")
+    larger = bench_learning.protocol_of(bench_learning.parse_args(["--image-size", "384", "--images", "1200"]))
+    assert larger["image_size"] == 384 and larger["num_images"] == 1200 and larger["batch_size"] == 4
+    assert bench_learning.protocol_of(bench_learning.parse_args(["--full"]))["image_size"] == 512
+    with pytest.raises(SystemExit):
+        bench_learning.parse_args(["--image-size", "300"])
+    assert "--image-size must be a multiple of 128 (for example 384), got 300" in capsys.readouterr().err
 
 
 def test_an_output_that_cannot_be_written_is_refused_before_any_run(tmp_path):
