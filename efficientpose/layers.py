@@ -239,10 +239,10 @@ class BoxDepth(AnchorDepth):
         raw, camera, deltas = inputs
         deltas = ops.stop_gradient(deltas)
         # sqrt(w * h) of the predicted box is the anchor's side times exp((th + tw) / 2): a nearer
-        # (larger) object is the same factor nearer, so that log-factor is subtracted from raw_z.
+        # (larger) object is the same factor nearer, so that log-factor is subtracted from raw_z
+        # (AnchorDepth clips the result).
         log_size = (deltas[..., 2] + deltas[..., 3]) / 2.0
-        log_factor = ops.clip(raw[..., 2] - log_size, -self.MAX_LOG_FACTOR, self.MAX_LOG_FACTOR)
-        return super().call([ops.stack([raw[..., 0], raw[..., 1], log_factor], axis=-1), camera])
+        return super().call([ops.stack([raw[..., 0], raw[..., 1], raw[..., 2] - log_size], axis=-1), camera])
 
 
 @keras.saving.register_keras_serializable(package=_PACKAGE)
