@@ -112,6 +112,10 @@ VARIANTS = {
                                what="the recipe with the pose loss averaged over object instances, not anchors"),
     "cube_instance_weighting": dict(flags=["--loss-points", "cube", "--pose-weighting", "instance"], paper=None,
                                     what="as cube, with the pose loss averaged over object instances, not anchors"),
+    # A budget in minutes is a number of steps: a higher peak rate moves the weights further in each,
+    # if training from random weights with BatchNorm stays stable at it.
+    "lr_2e-3": dict(flags=["--lr", "2e-3"], paper=None,
+                    what="the recipe with a peak learning rate of 2e-3 instead of 1e-3"),
     "no_6dof": dict(flags=["--loss-points", "mesh", "--no-6dof-augmentation"], paper=None,
                     what="the recipe without 6DoF augmentation"),
     "cube": dict(flags=["--loss-points", "cube"], paper=0.91,

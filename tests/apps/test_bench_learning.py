@@ -118,6 +118,10 @@ def test_the_recipes_differ_in_the_in_plane_turn_and_the_rotation_weight_only(tm
     mesh = parsed("mesh", "current")
     assert current["loss_points"] == parsed("cube", "current")["loss_points"] == "cube"
     assert {k for k in current if current[k] != mesh[k]} == {"loss_points"}
+    # The variant's rate overrides the recipe's, and nothing else changes.
+    fast = parsed("lr_2e-3", "current")
+    assert (current["lr"], fast["lr"]) == (1e-3, 2e-3)
+    assert {k for k in current if current[k] != fast[k]} == {"lr"}
     # A variant's own value wins over the recipe's, and no flag is given twice.
     argv = bench_learning._argv(bench_learning.VARIANTS["rotation_30"], bench_learning.PROTOCOLS["cpu"], "/d", 0, 1, 1,
                                 "/r")
