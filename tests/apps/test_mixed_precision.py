@@ -14,7 +14,8 @@ AVX2_CPUINFO = "flags\t\t: fpu sse avx2 fma\n"
 
 def test_cpu_bf16_units_from_cpuinfo_flags():
     assert cpu_has_bf16(AMX_CPUINFO)
-    assert cpu_has_bf16("flags : avx512f avx512_bf16\n")
+    # AVX512-BF16 without AMX: oneDNN has bf16 kernels there, but a step is no faster than in float32.
+    assert not cpu_has_bf16("flags : avx512f avx512_bf16 avx512_vnni\n")
     assert not cpu_has_bf16(AVX2_CPUINFO)
     assert not cpu_has_bf16("flags : amx_bf16x\n")  # whole flags only
 
@@ -22,12 +23,31 @@ def test_cpu_bf16_units_from_cpuinfo_flags():
 def test_policy_of_each_choice():
     assert precision_policy(None) == precision_policy(False) == "float32"
     assert precision_policy("bf16") == "mixed_bfloat16" and precision_policy("fp16") == "mixed_float16"
-    # A bare --mixed-precision: float16 on a GPU, bfloat16 on a CPU with bf16 units, float16 otherwise.
+    # A bare --mixed-precision: float16 on a GPU, bfloat16 on a CPU with AMX, float32 on other CPUs,
+    # where float16 has no units at all.
     assert precision_policy("auto", has_gpu=True, has_bf16_cpu=True) == "mixed_float16"
+    assert precision_policy("auto", has_gpu=True, has_bf16_cpu=False) == "mixed_float16"
     assert precision_policy("auto", has_gpu=False, has_bf16_cpu=True) == "mixed_bfloat16"
-    assert precision_policy(True, has_gpu=False, has_bf16_cpu=False) == "mixed_float16"
+    assert precision_policy(True, has_gpu=False, has_bf16_cpu=False) == "float32"
     with pytest.raises(ValueError, match="must be one of"):
         precision_policy("int8")
+
+
+def test_a_bare_flag_on_a_cpu_without_amx_says_why_it_trains_in_float32(monkeypatch, capsys):
+    from epose.apps.training import distribute
+
+    monkeypatch.setattr(distribute, "cpu_has_bf16", lambda cpuinfo=None: False)
+    monkeypatch.setattr(distribute.tf.config, "list_physical_devices", lambda kind=None: [])
+    try:
+        assert distribute.set_precision("auto") == "float32"
+        assert keras.mixed_precision.global_policy().name == "float32"
+        said = capsys.readouterr().out
+        assert "no bfloat16 matrix units (AMX)" in said and "--mixed-precision bf16 or fp16 forces one" in said
+        # Asked for by name, a type is used whatever the CPU, and nothing is said.
+        assert distribute.set_precision("bf16") == "mixed_bfloat16"
+        assert capsys.readouterr().out == ""
+    finally:
+        keras.mixed_precision.set_global_policy("float32")
 
 
 def test_cli_flag(tmp_path, capsys):

@@ -164,8 +164,8 @@ def _run_options(parser):
     parser.add_argument("--strategy", choices=STRATEGIES, default="none",
                         help="tf.distribute strategy: several GPUs (mirrored) or hosts (multi_worker, TF_CONFIG)")
     parser.add_argument("--mixed-precision", nargs="?", const="auto", default=None, choices=MIXED_PRECISION_CHOICES,
-                        help="mixed precision: bf16 (mixed_bfloat16, CPUs with AMX / AVX512-BF16), fp16 "
-                             "(mixed_float16, GPUs); bare: fp16 on a GPU, bf16 on a CPU that has it, else fp16")
+                        help="mixed precision: bf16 (mixed_bfloat16, CPUs with AMX), fp16 (mixed_float16, GPUs); "
+                             "bare: fp16 on a GPU, bf16 on a CPU with AMX, else float32 (it says why)")
     parser.add_argument("--seed", type=int, default=None, help="seed of weights, data order and augmentation")
     parser.add_argument("--lr-schedule", choices=LR_SCHEDULES, default="plateau",
                         help="plateau: --lr lowered when the evaluation stalls (original); cosine: linear "

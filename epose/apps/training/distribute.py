@@ -90,12 +90,20 @@ def is_chief() -> bool:
     return task.get("type") == "worker" and int(task.get("index", 0)) == 0 and not has_chief
 
 
-# /proc/cpuinfo flags of CPUs with bfloat16 matrix units (Intel AMX) or dot products (AVX512-BF16).
-BF16_CPU_FLAGS = ("amx_bf16", "avx512_bf16")
+# /proc/cpuinfo flags of CPUs with bfloat16 matrix units (Intel AMX). AVX512-BF16's dot products
+# alone do not count: oneDNN runs its bf16 convolutions there, yet a training step of phi 0 measured
+# slower in mixed_bfloat16 than in float32 (docs/RESULTS.md, training speed).
+BF16_CPU_FLAGS = ("amx_bf16",)
+
+# What a bare --mixed-precision does on a CPU without them, and why.
+NO_FAST_CPU_PRECISION = (
+    "--mixed-precision: this CPU has no bfloat16 matrix units (AMX), where neither half type trains faster "
+    "than float32 (measured in docs/RESULTS.md, training speed); training in float32. "
+    "--mixed-precision bf16 or fp16 forces one.")
 
 
 def cpu_has_bf16(cpuinfo=None) -> bool:
-    """Whether the CPU has bfloat16 units: an ``amx_bf16`` or ``avx512_bf16`` flag in ``cpuinfo`` (/proc/cpuinfo's text)."""
+    """Whether the CPU has bfloat16 matrix units: an ``amx_bf16`` flag in ``cpuinfo`` (/proc/cpuinfo's text)."""
     if cpuinfo is None:
         try:
             with open("/proc/cpuinfo", encoding="utf-8") as handle:
@@ -112,8 +120,8 @@ def precision_policy(mode, has_gpu=None, has_bf16_cpu=None) -> str:
     Args:
         mode: None or False (float32); ``"bf16"`` (mixed_bfloat16); ``"fp16"``
             (mixed_float16); ``"auto"`` or True (a bare ``--mixed-precision``):
-            mixed_float16 on a GPU, mixed_bfloat16 on a CPU with bfloat16 units,
-            otherwise mixed_float16 as the flag always meant.
+            mixed_float16 on a GPU, mixed_bfloat16 on a CPU with bfloat16 matrix
+            units, otherwise float32 (``NO_FAST_CPU_PRECISION`` says why).
         has_gpu, has_bf16_cpu: bool or None (detected: TensorFlow's GPUs, ``cpu_has_bf16``).
     """
     if mode is None or mode is False:
@@ -123,7 +131,7 @@ def precision_policy(mode, has_gpu=None, has_bf16_cpu=None) -> str:
             has_gpu = bool(tf.config.list_physical_devices("GPU"))
         if has_gpu:
             return PRECISION_POLICIES["fp16"]
-        return PRECISION_POLICIES["bf16" if (cpu_has_bf16() if has_bf16_cpu is None else has_bf16_cpu) else "fp16"]
+        return PRECISION_POLICIES["bf16"] if (cpu_has_bf16() if has_bf16_cpu is None else has_bf16_cpu) else "float32"
     if mode not in PRECISION_POLICIES:
         raise ValueError(f"--mixed-precision must be one of {MIXED_PRECISION_CHOICES}, got {mode!r}")
     return PRECISION_POLICIES[mode]
@@ -140,5 +148,7 @@ def set_precision(mode) -> str:
     exponent range and needs no loss scaling.
     """
     name = precision_policy(mode)
+    if name == "float32" and mode not in (None, False):
+        print(NO_FAST_CPU_PRECISION, flush=True)
     keras.mixed_precision.set_global_policy(name)
     return name
