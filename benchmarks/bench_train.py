@@ -13,7 +13,8 @@ augmentation off: the step alone is timed) and measures, in the same process:
 
 Each batch size runs in each of ``--precisions``: ``f32`` (float32) and
 ``bf16`` (``train.py --mixed-precision bf16``: mixed_bfloat16, losses and
-outputs float32; fast only on CPUs with AMX / AVX512-BF16), or ``fp16``.
+outputs float32; a gain is expected only on CPUs with AMX: with AVX512-BF16 alone
+a step measured slower than in float32), or ``fp16``.
 The B0 line stays float32 in every process.
 
 Reported: step ms, images/s, step / forward, step / B0 line and the peak RSS
