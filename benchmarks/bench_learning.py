@@ -382,10 +382,15 @@ def with_images(protocol, images):
     return dict(protocol, num_images=images, train_fraction=1 - held_out_images(protocol) / images)
 
 
+def protocol_name(args) -> str:
+    """The ``PROTOCOLS`` key of parsed options: ``"full"`` with ``--full``, else ``"cpu"``."""
+    return "full" if args.full else "cpu"
+
+
 def protocol_of(args) -> dict:
     """The protocol of parsed options: ``PROTOCOLS``' cpu or full one, named, with ``--images`` and
     ``--image-size`` applied."""
-    name = "full" if args.full else "cpu"
+    name = protocol_name(args)
     protocol = dict(with_images(PROTOCOLS[name], args.images), name=name)
     if args.image_size is not None:
         protocol["image_size"] = args.image_size
@@ -420,7 +425,7 @@ def parse_args(argv=None):
         parser.error(f"--steps must be >= 1, got {args.steps}")
     if args.image_size is not None and (args.image_size < 128 or args.image_size % 128):
         parser.error(f"--image-size must be a multiple of 128 (for example 384), got {args.image_size}")
-    held_out = held_out_images(PROTOCOLS["full" if args.full else "cpu"])
+    held_out = held_out_images(PROTOCOLS[protocol_name(args)])
     if args.images is not None and args.images <= held_out:
         parser.error(f"--images must be more than the {held_out} held-out images, got {args.images}")
     # Checked first: a run takes half an hour, and a folder found bad after it would lose its figures.
