@@ -116,6 +116,12 @@ VARIANTS = {
     # if training from random weights with BatchNorm stays stable at it.
     "lr_2e-3": dict(flags=["--lr", "2e-3"], paper=None,
                     what="the recipe with a peak learning rate of 2e-3 instead of 1e-3"),
+    # At 256 px the far objects' depth is read from a span a few pixels wide (docs/RESULTS.md); 384 px
+    # helped the depth at twice the step's cost. The network is fully convolutional: trained on 256 px
+    # windows of the 512 px input it steps at the 256 px cost and is evaluated on the whole 512 px input.
+    "crop_512": dict(flags=["--train-crop", "256"], image_size=512, paper=None,
+                     what="the recipe trained on 256 px windows of the 512 px input, each holding the object, "
+                          "and evaluated at 512 px"),
     "no_6dof": dict(flags=["--loss-points", "mesh", "--no-6dof-augmentation"], paper=None,
                     what="the recipe without 6DoF augmentation"),
     "cube": dict(flags=["--loss-points", "cube"], paper=0.91,
@@ -267,7 +273,9 @@ def recipe_argv(variant: dict, recipe: str = "current") -> list:
 
 
 def _argv(variant, protocol, data, seed, epochs, steps, run_dir, extra=(), recipe="current"):
-    return (["--phi", "0", "--image-size", str(protocol["image_size"]), "--batch-size", str(protocol["batch_size"]),
+    # A variant's own input size (its training windows then keep the protocol's step cost) wins over the protocol's.
+    size = variant.get("image_size", protocol["image_size"])
+    return (["--phi", "0", "--image-size", str(size), "--batch-size", str(protocol["batch_size"]),
              "--seed", str(seed), "--epochs", str(epochs), "--steps", str(steps), "--snapshot-path", str(run_dir),
              "--tensorboard-dir", "", "--workers", "1"]
             + recipe_argv(variant, recipe) + variant["flags"] + list(extra) + _dataset_argv(variant, data))

@@ -54,7 +54,7 @@ from epose.core.meshes import ModelInfo, sample_points
 from epose.core.outputs import NUM_ROTATION_PARAMETERS, transformation_target_width
 from epose.core.preprocessing import camera_parameters, input_size_for_phi
 from epose.core.preprocessing import preprocess_image as _preprocess_image
-from generators import augmentation
+from generators import augmentation, crop
 from generators.targets import anchor_targets, transformation_targets
 
 POINT_SOURCES = ("mesh", "cube")
@@ -132,6 +132,11 @@ class Generator:
         scale_targets: bool. Add the 3 scale targets to ``transformation``.
         ignore_padding_anchors: bool. Also ignore anchors centred over the
             zero padding of the input.
+        train_crop: int or None. The network input is a ``train_crop`` square
+            window of the image at the ``image_size`` scale (a multiple of 128,
+            below ``image_size``; ``generators.crop``), drawn per image from the
+            batch's seed; the anchors and targets are the window's. None: the
+            whole ``image_size`` input.
     """
 
     def __init__(
@@ -156,6 +161,7 @@ class Generator:
         loss_model_from=None,
         scale_targets=False,
         ignore_padding_anchors=False,
+        train_crop=None,
     ):
         # === Argument checks ===
         if image_size is not None and (not isinstance(image_size, int) or image_size < 128 or image_size % 128):
@@ -198,13 +204,15 @@ class Generator:
         self.loss_model_from = None if loss_model_from is None else int(loss_model_from)
         self.scale_targets = bool(scale_targets)
         self.ignore_padding_anchors = bool(ignore_padding_anchors)
+        crop.check_train_crop(train_crop, self.image_size)
+        self.train_crop = None if train_crop is None else int(train_crop)
         if not hasattr(self, "symmetric_object_ids"):
             self.symmetric_object_ids = frozenset()
 
         # === Anchors ===
         self.anchor_parameters = DEFAULT_ANCHOR_PARAMETERS
         self.anchors, self.translation_anchors = anchors_for_shape(
-            (self.image_size, self.image_size), anchor_params=self.anchor_parameters
+            (self.input_size, self.input_size), anchor_params=self.anchor_parameters
         )
 
         # === Classes: priors, loss points, evaluation models ===
@@ -365,7 +373,8 @@ class Generator:
         image_group, annotations_group = self.random_transform_group(
             image_group, annotations_group, mask_group, camera_matrix_group, rng
         )
-        image_group, annotations_group = self.preprocess_group(image_group, annotations_group, camera_matrix_group)
+        image_group, annotations_group = self.preprocess_group(image_group, annotations_group, camera_matrix_group,
+                                                               rng)
         inputs = self.compute_inputs(image_group, annotations_group)
         targets = self.compute_targets(image_group, annotations_group)
         if debug:
@@ -490,33 +499,41 @@ class Generator:
         """(N,) grey value of each instance in the mask, or None (any non-zero pixel)."""
         return None
 
-    def preprocess_group(self, image_group, annotations_group, camera_matrix_group):
+    def preprocess_group(self, image_group, annotations_group, camera_matrix_group, rng=None):
         for n in range(len(image_group)):
             image_group[n], annotations_group[n] = self.preprocess_group_entry(
-                image_group[n], annotations_group[n], camera_matrix_group[n]
+                image_group[n], annotations_group[n], camera_matrix_group[n], rng
             )
         return image_group, annotations_group
 
-    def preprocess_group_entry(self, image, annotations, camera_matrix):
-        """Resizes the image; boxes and 2D centres to network-input pixels.
+    def preprocess_group_entry(self, image, annotations, camera_matrix, rng=None):
+        """Resizes the image (and with ``train_crop`` crops it); boxes and 2D centres to network-input pixels.
 
         Adds ``transformation_targets`` (N, W - 1), ``camera_parameters`` (6,)
-        and ``valid_extent`` (height, width of the resized image, pixels).
-        ``rotations`` stay in radians (the targets hold rotation / pi).
+        and ``valid_extent`` (height, width of the resized image in the
+        input, pixels). ``rotations`` stay in radians (the targets hold
+        rotation / pi). ``rng`` draws the crop's window (None: unseeded).
         """
         height, width = image.shape[:2]
         image, scale = self.preprocess_image(image)
         annotations = dict(annotations)
         annotations["bboxes"] = annotations["bboxes"] * scale
         annotations["translations_x_y_2D"] = annotations["translations_x_y_2D"] * scale
+        content = (int(height * scale + 0.5), int(width * scale + 0.5))
+        if self.train_crop is not None:
+            rng = rng if rng is not None else np.random.default_rng()
+            offset = crop.crop_window(annotations["bboxes"], content, self.train_crop, rng)
+            image = crop.crop_image(image, offset, self.train_crop)
+            annotations, keep = crop.crop_annotations(annotations, offset, self.train_crop)
+            annotations = select_instances(annotations, keep)
+            camera_matrix = crop.shift_camera(camera_matrix, offset, scale)
+            content = tuple(int(np.clip(side - start, 0, self.train_crop))
+                            for side, start in zip(content, offset[::-1]))
         annotations["transformation_targets"] = transformation_targets(annotations, self.scale_targets)
         annotations["camera_parameters"] = self.get_camera_parameter_input(
             camera_matrix, scale, self.translation_scale_norm
         )
-        if self.ignore_padding_anchors:
-            annotations["valid_extent"] = (int(height * scale + 0.5), int(width * scale + 0.5))
-        else:
-            annotations["valid_extent"] = (self.image_size, self.image_size)
+        annotations["valid_extent"] = content if self.ignore_padding_anchors else (self.input_size, self.input_size)
         return image, annotations
 
     def compute_inputs(self, image_group, annotations_group):
@@ -534,6 +551,11 @@ class Generator:
         )
 
     # === Layout ===
+    @property
+    def input_size(self):
+        """Side of the network input of this generator's batches, pixels: ``train_crop``, else ``image_size``."""
+        return self.train_crop or self.image_size
+
     @property
     def transformation_width(self):
         """W: columns of the ``transformation`` target, anchor state included."""

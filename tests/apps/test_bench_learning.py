@@ -89,7 +89,7 @@ def test_each_variant_is_a_train_py_command_on_its_dataset(tmp_path):
         argv = bench_learning._argv(variant, bench_learning.PROTOCOLS["cpu"], tmp_path, 0, 3, 10, "/runs/x",
                                     recipe=recipe)
         args = cli.parse_args(argv)  # every flag is one train.py knows, in a combination it accepts
-        assert args.epochs == 3 and args.steps == 10 and args.image_size == 256, name
+        assert args.epochs == 3 and args.steps == 10 and args.image_size == variant.get("image_size", 256), name
         if variant.get("data") == "occlusion":
             assert args.dataset_type == "occlusion" and args.one_class and args.scale_subnet, name
         else:
@@ -122,6 +122,10 @@ def test_the_recipes_differ_in_the_in_plane_turn_and_the_rotation_weight_only(tm
     fast = parsed("lr_2e-3", "current")
     assert (current["lr"], fast["lr"]) == (1e-3, 2e-3)
     assert {k for k in current if current[k] != fast[k]} == {"lr"}
+    # Windows of the 512 px input at the protocol's 256 px: the input size and the window, nothing else.
+    windows = parsed("crop_512", "current")
+    assert (windows["image_size"], windows["train_crop"]) == (512, 256) and current["train_crop"] is None
+    assert {k for k in current if current[k] != windows[k]} == {"image_size", "train_crop"}
     # A variant's own value wins over the recipe's, and no flag is given twice.
     argv = bench_learning._argv(bench_learning.VARIANTS["rotation_30"], bench_learning.PROTOCOLS["cpu"], "/d", 0, 1, 1,
                                 "/r")

@@ -258,3 +258,38 @@ def test_the_run_config_records_the_cube_drawn_and_the_prior_a_predicted_scale_m
     own = training.create_generators(training.parse_args(BASE + ["linemod", dataset, "--object-id", "10"]))["train"]
     np.testing.assert_allclose(class_priors(json.loads(json.dumps(run_config(
         args, model, own, {"best": "ADD"}))))[0], object_size(10), rtol=1e-6)
+
+
+def test_train_crop_trains_on_windows_and_keeps_the_run_at_the_image_size(dataset, tmp_path, capsys):
+    class Trainer(keras.callbacks.Callback):
+        def on_train_end(self, logs=None):
+            self.input_shape = tuple(self.model.inputs[0].shape)
+            self.values = [np.array(v) for v in self.model.weights]
+
+    trainer = Trainer()
+    argv = ["--phi", "0", "--image-size", "256", "--train-crop", "128", "--workers", "0", "--seed", "0",
+            "--run-eagerly", "--no-color-augmentation", "--no-freeze-bn", "--epochs", "1", "--steps", "2",
+            "--snapshot-path", str(tmp_path), "linemod", dataset, "--object-id", "1"]
+    result = training.train(argv, extra_callbacks=[trainer])
+    assert result.exit_code == 0
+    assert "Training on 128 px windows of the 256 px input" in capsys.readouterr().out
+    # fit trained a 128 px model; the run, its evaluation and its files are the 256 px model's, same weights.
+    assert trainer.input_shape[1:3] == (128, 128)
+    assert result.model.config.input_size == 256
+    config = json.loads((result.run_dir / "config.json").read_text())
+    assert config["model"]["input_size"] == 256 and config["arguments"]["train_crop"] == 128
+    assert "ADD(-S)" in result.history
+    for a, b in zip(result.model.weights, trainer.values):
+        np.testing.assert_array_equal(np.array(a), b)
+    rebuilt = training.load_run_model(result.run_dir, weights="last")
+    best = training.load_run_model(result.run_dir)
+    assert rebuilt.config.input_size == 256
+    for model in (rebuilt, best):
+        for a, b in zip(model.weights, trainer.values):
+            np.testing.assert_array_equal(np.array(a), b)
+
+
+def test_train_crop_must_be_a_window_of_the_input(dataset, capsys):
+    message = _bad(BASE + ["--train-crop", "128", "linemod", dataset], capsys)
+    assert "--train-crop 128 must be smaller than the input (128 px" in message
+    assert "expected a positive multiple of 128" in _bad(BASE + ["--train-crop", "100", "linemod", dataset], capsys)

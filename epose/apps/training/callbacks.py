@@ -387,6 +387,39 @@ class BatchNormRecalibration(keras.callbacks.Callback):
             layer.moving_variance.assign(layer.moving_variance * correction)
 
 
+def copy_weights(source, target) -> None:
+    """Sets every variable of ``target`` to ``source``'s: two models of one configuration, of any input size.
+
+    The network is fully convolutional, so a model built for another input
+    side has the same variables, in the same order and shapes (the anchors are
+    constants, not variables). Raises ValueError when they differ.
+    """
+    source_weights, target_weights = source.weights, target.weights
+    mismatched = [(a.path, tuple(a.shape), tuple(b.shape)) for a, b in zip(source_weights, target_weights)
+                  if a.path != b.path or tuple(a.shape) != tuple(b.shape)]
+    if len(source_weights) != len(target_weights) or mismatched:
+        raise ValueError(f"copy_weights: {source.name} ({len(source_weights)} variables) and {target.name} "
+                         f"({len(target_weights)}) are not one configuration; first differences: {mismatched[:3]}")
+    target.set_weights(source.get_weights())
+
+
+class CopyWeights(keras.callbacks.Callback):
+    """At each epoch's end, hands the trained model's weights to ``target`` (``--train-crop``).
+
+    ``fit`` trains a model at the window's input size; the evaluation and the
+    saved weights are those of ``target``, the model at the run's input size.
+    It runs after the BatchNorm recalibration, so ``target`` gets the
+    recalibrated statistics too.
+    """
+
+    def __init__(self, target):
+        super().__init__()
+        self.target = target
+
+    def on_epoch_end(self, epoch, logs=None):
+        copy_weights(self.model, self.target)
+
+
 class BestCheckpoint(keras.callbacks.Callback):
     """Saves the weights (legacy HDF5 layout, atomic) when ``monitor`` improves.
 
@@ -394,11 +427,14 @@ class BestCheckpoint(keras.callbacks.Callback):
         path: the .h5 file. monitor: log key. mode: "max" or "min".
         best: the best value so far (resume), or None.
         enabled: False: track the best value only (``--no-snapshots``, non-chief workers).
+        saved_model: the model whose weights are written; None: the fitted model
+            (another one with ``--train-crop``: the model at the run's input size).
     """
 
-    def __init__(self, path, monitor, mode, best=None, enabled=True):
+    def __init__(self, path, monitor, mode, best=None, enabled=True, saved_model=None):
         super().__init__()
         self.path, self.monitor, self.mode, self.best, self.enabled = str(path), monitor, mode, best, enabled
+        self.saved_model = saved_model
 
     def on_epoch_end(self, epoch, logs=None):
         value = _finite(logs, self.monitor)
@@ -412,7 +448,7 @@ class BestCheckpoint(keras.callbacks.Callback):
             return
         previous, self.best = self.best, value
         if self.enabled:
-            save_weights(self.model, self.path)
+            save_weights(self.model if self.saved_model is None else self.saved_model, self.path)
         if previous is not None and value == previous:
             what = f"ties the best {value:.4f} (the later epoch is kept)"
         else:
@@ -582,12 +618,14 @@ def _evaluation(model, validation_generator, args, tensorboard_dir):
 
 
 def create_callbacks(model, validation_generator, args, run_dir, config, state, write_files=True,
-                     train_generator=None, write_config=False) -> list:
+                     train_generator=None, write_config=False, trainer=None) -> list:
     """The training callbacks, in the order they must run at the end of an epoch.
 
     NaN guard -> progress (adds images_per_second to the logs) -> TensorBoard
     (losses, learning rate, images/s in ``logs/train``) -> BatchNorm
-    recalibration (trained BatchNorm only) -> evaluation (adds ADD, ADD-S,
+    recalibration (trained BatchNorm only) -> weight copy (a ``trainer`` other
+    than ``model``, ``--train-crop``: the fitted model's weights to ``model``,
+    which the evaluation scores) -> evaluation (adds ADD, ADD-S,
     ADD(-S), ... to the logs; writes them and drawn poses to
     ``logs/evaluation``) -> best checkpoint -> ReduceLROnPlateau -> history
     CSV -> resume checkpoint (which records the others' state; with
@@ -604,11 +642,13 @@ def create_callbacks(model, validation_generator, args, run_dir, config, state, 
         callbacks.append(keras.callbacks.TensorBoard(log_dir=tensorboard_dir, histogram_freq=0, write_graph=False))
     if args.no_freeze_bn and train_generator is not None:
         callbacks.append(BatchNormRecalibration(train_generator))
+    if trainer is not None and trainer is not model:
+        callbacks.append(CopyWeights(model))
     if args.evaluation:
         callbacks.append(_evaluation(model, validation_generator, args, tensorboard_dir))
     best_state = (state or {}).get("best") or {}
     best = BestCheckpoint(run_dir / config["files"]["best"], chosen["best"], chosen["best_mode"],
-                          best=best_state.get("value"), enabled=args.snapshots and write_files)
+                          best=best_state.get("value"), enabled=args.snapshots and write_files, saved_model=model)
     plateau = ResumableReduceLROnPlateau(state=(state or {}).get("plateau"), monitor=chosen["plateau"],
                                          mode="min", verbose=1, **PLATEAU)
     # A schedule sets the rate itself; the plateau then only keeps its state for resume.

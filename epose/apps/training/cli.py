@@ -25,6 +25,7 @@ from epose.core.cli import parse_args as parse_shared_options
 from epose.core.config import (DEFAULT_LOSS_WEIGHTS, DEPTH_FORMS, IMAGENET_NOTOP_SHA256, ORIGINAL_LEARNING_RATE,
                                POSE_LOSSES, POSE_WEIGHTINGS, ROTATION_PARAMETERS)
 from epose.core.outputs import INFERENCE_SCORE_THRESHOLD
+from epose.core.preprocessing import input_size_for_phi
 from generators.registry import (DATASET_USAGE, DATASETS, DatasetError, add_dataset_subcommands, check_dataset_path,
                                  dataset_entry)
 
@@ -159,6 +160,9 @@ def _epose_options(parser):
 def _run_options(parser):
     parser.add_argument("--image-size", type=_image_size, default=None,
                         help="network input side, a multiple of 128 (default: the phi's, 512 at phi 0)")
+    parser.add_argument("--train-crop", type=_image_size, default=None, metavar="PX",
+                        help="train on PX x PX windows of the input at --image-size (a multiple of 128 below it), "
+                             "each holding an object; the model is evaluated, saved and exported at --image-size")
     parser.add_argument("--resume", metavar="RUN", default=None,
                         help="continue the run in folder RUN (holding config.json) at its next epoch")
     parser.add_argument("--strategy", choices=STRATEGIES, default="none",
@@ -231,6 +235,12 @@ def validate_args(args) -> None:
     entry = dataset_entry(args.dataset_type)
     if args.loss_points is None:
         args.loss_points = entry.default_loss_points(args)
+    if args.train_crop is not None:
+        size = args.image_size or input_size_for_phi(args.phi)
+        if args.train_crop >= size:
+            raise BadInput(f"--train-crop {args.train_crop} must be smaller than the input ({size} px, "
+                           "--image-size or the phi's): it is a window of that input; give a larger --image-size "
+                           "or drop --train-crop")
     if args.warmup_steps < 0:
         raise BadInput(f"--warmup-steps must be >= 0, got {args.warmup_steps}")
     if args.warmup_steps and args.lr_schedule != "cosine":

@@ -15,12 +15,15 @@ from epose.core.config import (DEFAULT_LOSS_WEIGHTS, IMAGENET_NOTOP_SHA256, IMAG
 BACKBONE_PREFIXES = ("stem_", "block")
 
 
-def create_model(args, generator):
-    """Builds the EfficientPose / ePose model for the generator's classes (no weights loaded)."""
+def create_model(args, generator, input_size=None):
+    """Builds the EfficientPose / ePose model for the generator's classes (no weights loaded).
+
+    ``input_size``: its input side in pixels; None: ``--image-size`` (or the phi's).
+    """
     return build_efficientpose(
         args.phi, generator.num_classes(), scale_subnet=args.scale_subnet, norm=args.norm,
         scale_activation=args.scale_activation, score_threshold=args.score_threshold,
-        freeze_bn=not args.no_freeze_bn, input_size=args.image_size, scale_offset=args.scale_offset,
+        freeze_bn=not args.no_freeze_bn, input_size=input_size or args.image_size, scale_offset=args.scale_offset,
         translation_scale_norm=float(generator.translation_scale_norm),
         num_rotation_parameters=ROTATION_PARAMETERS[args.rotation],
         depth_form=args.depth, depth_reference=depth_reference(generator),

@@ -36,7 +36,8 @@ import keras
 from epose.apps.runs import (CHECKPOINT_DIR, CONFIG_FILE, HISTORY_FILE, RUN_FORMAT, RUN_VERSION, STATE_FILE, BadInput,
                              cubes_record, priors_record, read_state)
 from epose.apps.training import network
-from epose.apps.training.callbacks import InterruptBetweenSteps, NaNLossError, Progress, create_callbacks, monitors
+from epose.apps.training.callbacks import (InterruptBetweenSteps, NaNLossError, Progress, copy_weights, create_callbacks,
+                                          monitors)
 from epose.apps.training.cli import ORIGINAL_STEPS, parse_args
 from epose.apps.training.distribute import create_strategy, is_chief, set_precision, sharded_batches
 from epose.apps.training.recipe import warmup_steps
@@ -100,7 +101,7 @@ def create_generators(args, augment=True) -> dict:
     if getattr(args, "rotation_augmentation", None) is not None:
         augmentation["rotation_range"] = (-args.rotation_augmentation, args.rotation_augmentation)
     train = registry.create_generator(
-        args, "train", shuffle=True, use_6dof_augmentation=augment and not args.no_6dof_augmentation,
+        args, "train", shuffle=True, train_crop=getattr(args, "train_crop", None), use_6dof_augmentation=augment and not args.no_6dof_augmentation,
         use_color_augmentation=augment and not args.no_color_augmentation, **options, **augmentation)
     if not registry.dataset_entry(args.dataset_type).has_meshes:
         options["size_priors"] = train.size_priors_m
@@ -163,16 +164,27 @@ def _data(args, synthetic):
 
 
 def _model(args, strategy, generator, run_dir, state):
-    """(model built, loaded, frozen and compiled in the strategy's scope, first epoch to run)."""
+    """(model, trainer, first epoch to run), built in the strategy's scope.
+
+    ``model`` has the run's input size: it is evaluated, saved and returned.
+    ``trainer`` is what ``fit`` trains, loaded, frozen and compiled: the model
+    itself, or with ``--train-crop`` a model of the same layers and weights at
+    the window's size (``CopyWeights`` hands its weights to ``model``).
+    """
     with strategy.scope():
         model = network.create_model(args, generator)
+        trainer = model
+        if getattr(args, "train_crop", None):
+            trainer = network.create_model(args, generator, input_size=args.train_crop)
         if args.weights and state is None:
-            network.load_initial_weights(model, args.weights)
+            network.load_initial_weights(trainer, args.weights)
         if args.freeze_backbone:
-            print(f"Froze {network.freeze_backbone(model)} backbone layers.")
-        network.compile_model(model, generator, args)
-        initial_epoch = 0 if state is None else restore_checkpoint(model, run_dir, state, args)
-    return model, initial_epoch
+            print(f"Froze {network.freeze_backbone(trainer)} backbone layers.")
+        network.compile_model(trainer, generator, args)
+        initial_epoch = 0 if state is None else restore_checkpoint(trainer, run_dir, state, args)
+    if trainer is not model:
+        copy_weights(trainer, model)
+    return model, trainer, initial_epoch
 
 
 def _fit(model, data, validation_generator, args, callbacks, run_dir, initial_epoch) -> TrainResult:
@@ -257,8 +269,11 @@ def _train(args, run_dir, state, extra_callbacks) -> TrainResult:
     print(f"Building EfficientPose phi {args.phi} ({train_generator.num_classes()} classes, input "
           f"{train_generator.image_size} px, {replicas} replica(s), {policy}) ...", flush=True)
     start = time.monotonic()
-    model, initial_epoch = _model(args, strategy, train_generator, run_dir, state)
+    model, trainer, initial_epoch = _model(args, strategy, train_generator, run_dir, state)
     print(f"Built in {time.monotonic() - start:.1f} s: {model.training.count_params():,} parameters.", flush=True)
+    if trainer is not model:
+        print(f"Training on {args.train_crop} px windows of the {train_generator.image_size} px input (--train-crop); "
+              f"evaluated, saved and exported at {train_generator.image_size} px.", flush=True)
 
     config = run_config(args, model, train_generator, monitors(args, validation_generator))
     write_files = is_chief()
@@ -266,7 +281,8 @@ def _train(args, run_dir, state, extra_callbacks) -> TrainResult:
     if write_files and args.resume is None:
         write_atomically(run_dir / CONFIG_FILE, json.dumps(config, indent=2, default=str))
     callbacks = create_callbacks(model, validation_generator, args, run_dir, config, state, write_files,
-                                 train_generator=train_generator, write_config=args.resume is not None)
+                                 train_generator=train_generator, write_config=args.resume is not None,
+                                 trainer=trainer)
     callbacks += list(extra_callbacks)
     if initial_epoch >= args.epochs:
         print(f"{run_dir} finished {initial_epoch} epochs already (--epochs {args.epochs}); nothing to do.")
@@ -276,5 +292,9 @@ def _train(args, run_dir, state, extra_callbacks) -> TrainResult:
     else:
         data = StepDataset(train_generator, args.steps, epoch=initial_epoch, workers=max(args.workers, 1),
                            use_multiprocessing=args.multiprocessing, max_queue_size=args.max_queue_size)
-    return _fit(model, data, validation_generator, args, callbacks, run_dir, initial_epoch)
+    result = _fit(trainer, data, validation_generator, args, callbacks, run_dir, initial_epoch)
+    if trainer is not model:
+        copy_weights(trainer, model)
+        result = dataclasses.replace(result, model=model)
+    return result
 
