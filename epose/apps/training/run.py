@@ -101,8 +101,9 @@ def create_generators(args, augment=True) -> dict:
     if getattr(args, "rotation_augmentation", None) is not None:
         augmentation["rotation_range"] = (-args.rotation_augmentation, args.rotation_augmentation)
     train = registry.create_generator(
-        args, "train", shuffle=True, train_crop=getattr(args, "train_crop", None), use_6dof_augmentation=augment and not args.no_6dof_augmentation,
-        use_color_augmentation=augment and not args.no_color_augmentation, **options, **augmentation)
+        args, "train", shuffle=True, use_6dof_augmentation=augment and not args.no_6dof_augmentation,
+        use_color_augmentation=augment and not args.no_color_augmentation, train_crop=getattr(args, "train_crop", None),
+        **options, **augmentation)
     if not registry.dataset_entry(args.dataset_type).has_meshes:
         options["size_priors"] = train.size_priors_m
     validation = registry.create_generator(args, "test", shuffle=False, use_6dof_augmentation=False,
