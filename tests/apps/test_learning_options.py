@@ -154,6 +154,37 @@ def test_batchnorm_recalibration_moves_stale_statistics_to_the_current_features(
     np.testing.assert_array_equal(norm.moving_mean.numpy(), before)
 
 
+def test_windowed_training_recalibrates_the_evaluated_model_on_whole_images_and_hands_the_statistics_back():
+    import keras
+
+    from efficientpose.layers import BatchNormalization
+
+    def build(side, channels=4):
+        image, camera = keras.Input((side, side, 3)), keras.Input((6,))
+        features = keras.layers.Conv2D(channels, 3, name="conv")(image)
+        pooled = keras.layers.GlobalAveragePooling2D()(BatchNormalization(name="bn")(features))
+        return keras.Model([image, camera], [pooled, camera])
+
+    trainer, model = build(4), build(8)  # the window's size and the run's, one configuration
+    rng = np.random.default_rng(1)
+    trainer.get_layer("conv").kernel.assign(rng.normal(size=(3, 3, 3, 4)).astype(np.float32))
+    whole = [rng.normal(1.0, 2.0, (4, 8, 8, 3)).astype(np.float32) for _ in range(3)]
+    chain = [callbacks.CopyWeights(target=model),
+             callbacks.BatchNormRecalibration(_Batches(whole), batches=3, momentum=0.5, target=model),
+             callbacks.CopyWeights(source=model)]
+    for callback in chain:
+        callback.set_model(trainer)  # what fit trains
+        callback.on_epoch_end(0)
+    np.testing.assert_array_equal(model.get_layer("conv").kernel.numpy(), trainer.get_layer("conv").kernel.numpy())
+    conv = keras.Model(model.inputs[0], model.get_layer("conv").output)
+    means = [conv(x).numpy().mean((0, 1, 2)) for x in whole]
+    expected = (0.25 * means[0] + 0.5 * means[1] + means[2]) / 1.75
+    for recalibrated in (model, trainer):  # the statistics of whole images, in both
+        np.testing.assert_allclose(recalibrated.get_layer("bn").moving_mean.numpy(), expected, rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="not one configuration"):
+        callbacks.copy_weights(build(4, channels=5), model)
+
+
 def test_resuming_a_run_folder_older_than_the_new_options_takes_their_defaults(tmp_path):
     from epose.apps.training import resume
 

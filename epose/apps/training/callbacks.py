@@ -339,20 +339,32 @@ class BatchNormRecalibration(keras.callbacks.Callback):
     layer held before, and so the same in every worker of a multi-worker run,
     whose replicas each kept their own during the epoch.
 
+    The statistics are those of the inputs the evaluated model sees: with
+    ``--train-crop`` they are taken on whole training images at the run's
+    input size, on that model (``target``), since windows that always hold
+    the object have other feature statistics than a whole image.
+
     Args:
-        generator: the training generator (its batches are read, not consumed).
+        generator: a training generator (its batches are read, not consumed).
         batches: int >= 1. Forward passes per recalibration.
         momentum: float in [0, 1). Momentum of the moving averages during
             the recalibration (0.8: the last batches dominate).
+        target: the model recalibrated; None: the fitted model.
     """
 
-    def __init__(self, generator, batches=RECALIBRATION_BATCHES, momentum=RECALIBRATION_MOMENTUM):
+    def __init__(self, generator, batches=RECALIBRATION_BATCHES, momentum=RECALIBRATION_MOMENTUM, target=None):
         super().__init__()
         self.generator, self.batches, self.momentum = generator, int(batches), float(momentum)
+        self.target = target
         self._forward = None
 
+    @property
+    def recalibrated(self):
+        """The model whose statistics are re-estimated."""
+        return self.model if self.target is None else self.target
+
     def _layers(self):
-        return [layer for layer in self.model._flatten_layers()
+        return [layer for layer in self.recalibrated._flatten_layers()
                 if isinstance(layer, keras.layers.BatchNormalization) and layer.trainable]
 
     def _batch(self, index):
@@ -364,7 +376,7 @@ class BatchNormRecalibration(keras.callbacks.Callback):
         if not layers:
             return
         if self._forward is None:
-            model = self.model
+            model = self.recalibrated
             self._forward = tf.function(lambda image, camera: model([image, camera], training=True))
             print(f"Recalibrating the BatchNorm statistics over {self.batches} training batches before each "
                   "evaluation (the first time traces the forward pass) ...", flush=True)
@@ -404,20 +416,25 @@ def copy_weights(source, target) -> None:
 
 
 class CopyWeights(keras.callbacks.Callback):
-    """At each epoch's end, hands the trained model's weights to ``target`` (``--train-crop``).
+    """At each epoch's end, copies every weight from ``source`` to ``target`` (``--train-crop``).
 
     ``fit`` trains a model at the window's input size; the evaluation and the
-    saved weights are those of ``target``, the model at the run's input size.
-    It runs after the BatchNorm recalibration, so ``target`` gets the
-    recalibrated statistics too.
+    best checkpoint are those of the model at the run's input size. One copy
+    hands it the trained weights before its BatchNorm recalibration, a second
+    one hands the recalibrated statistics back, so that the resume checkpoint
+    of the fitted model holds them too.
+
+    Args:
+        target, source: models of one configuration; None: the fitted model.
     """
 
-    def __init__(self, target):
+    def __init__(self, target=None, source=None):
         super().__init__()
-        self.target = target
+        self.target, self.source = target, source
 
     def on_epoch_end(self, epoch, logs=None):
-        copy_weights(self.model, self.target)
+        copy_weights(self.model if self.source is None else self.source,
+                     self.model if self.target is None else self.target)
 
 
 class BestCheckpoint(keras.callbacks.Callback):
@@ -618,14 +635,15 @@ def _evaluation(model, validation_generator, args, tensorboard_dir):
 
 
 def create_callbacks(model, validation_generator, args, run_dir, config, state, write_files=True,
-                     train_generator=None, write_config=False, trainer=None) -> list:
+                     train_generator=None, write_config=False, trainer=None, recalibration_generator=None) -> list:
     """The training callbacks, in the order they must run at the end of an epoch.
 
     NaN guard -> progress (adds images_per_second to the logs) -> TensorBoard
     (losses, learning rate, images/s in ``logs/train``) -> BatchNorm
-    recalibration (trained BatchNorm only) -> weight copy (a ``trainer`` other
-    than ``model``, ``--train-crop``: the fitted model's weights to ``model``,
-    which the evaluation scores) -> evaluation (adds ADD, ADD-S,
+    recalibration (trained BatchNorm only; with a ``trainer`` other than
+    ``model``, ``--train-crop``: the fitted model's weights are copied to
+    ``model``, which is recalibrated on ``recalibration_generator``'s whole
+    images and copied back) -> evaluation (adds ADD, ADD-S,
     ADD(-S), ... to the logs; writes them and drawn poses to
     ``logs/evaluation``) -> best checkpoint -> ReduceLROnPlateau -> history
     CSV -> resume checkpoint (which records the others' state; with
@@ -640,10 +658,15 @@ def create_callbacks(model, validation_generator, args, run_dir, config, state, 
     # Before the evaluation, so that its metrics are written once, to logs/evaluation.
     if tensorboard_dir:
         callbacks.append(keras.callbacks.TensorBoard(log_dir=tensorboard_dir, histogram_freq=0, write_graph=False))
+    windows = trainer is not None and trainer is not model
+    if windows:
+        callbacks.append(CopyWeights(target=model))
     if args.no_freeze_bn and train_generator is not None:
-        callbacks.append(BatchNormRecalibration(train_generator))
-    if trainer is not None and trainer is not model:
-        callbacks.append(CopyWeights(model))
+        if windows:
+            callbacks += [BatchNormRecalibration(recalibration_generator or train_generator, target=model),
+                          CopyWeights(source=model)]
+        else:
+            callbacks.append(BatchNormRecalibration(train_generator))
     if args.evaluation:
         callbacks.append(_evaluation(model, validation_generator, args, tensorboard_dir))
     best_state = (state or {}).get("best") or {}

@@ -85,9 +85,11 @@ def create_generators(args, augment=True) -> dict:
     look at the training images as they are, not to train on).
 
     Returns:
-        dict ``train`` (augmented unless ``augment`` is False, shuffled) and
-        ``validation`` (test split, in order, no augmentation), the latter with the training split's
-        class priors where the dataset has no meshes. Raises
+        dict ``train`` (augmented unless ``augment`` is False, shuffled; windows with
+        ``--train-crop``), with ``--train-crop`` ``recalibration`` (the same split, whole
+        images at ``--image-size``) and ``validation`` (test split, in order, no
+        augmentation), the latter with the training split's class priors where the
+        dataset has no meshes. Raises
         ``registry.DatasetError`` for a dataset that cannot be read.
     """
     # The built-in dataset's folder goes into args once, so config.json records it.
@@ -104,11 +106,17 @@ def create_generators(args, augment=True) -> dict:
         args, "train", shuffle=True, use_6dof_augmentation=augment and not args.no_6dof_augmentation,
         use_color_augmentation=augment and not args.no_color_augmentation, train_crop=getattr(args, "train_crop", None),
         **options, **augmentation)
+    generators = {"train": train}
+    if train.train_crop is not None:
+        # Whole training images at the run's input size, for the BatchNorm statistics of the evaluated model.
+        generators["recalibration"] = registry.create_generator(
+            args, "train", shuffle=True, use_6dof_augmentation=train.use_6dof_augmentation,
+            use_color_augmentation=train.use_color_augmentation, **options, **augmentation)
     if not registry.dataset_entry(args.dataset_type).has_meshes:
         options["size_priors"] = train.size_priors_m
-    validation = registry.create_generator(args, "test", shuffle=False, use_6dof_augmentation=False,
-                                           use_color_augmentation=False, **options)
-    return {"train": train, "validation": validation}
+    generators["validation"] = registry.create_generator(args, "test", shuffle=False, use_6dof_augmentation=False,
+                                                         use_color_augmentation=False, **options)
+    return generators
 
 
 def _complete_arguments(args) -> None:
@@ -283,7 +291,7 @@ def _train(args, run_dir, state, extra_callbacks) -> TrainResult:
         write_atomically(run_dir / CONFIG_FILE, json.dumps(config, indent=2, default=str))
     callbacks = create_callbacks(model, validation_generator, args, run_dir, config, state, write_files,
                                  train_generator=train_generator, write_config=args.resume is not None,
-                                 trainer=trainer)
+                                 trainer=trainer, recalibration_generator=generators.get("recalibration"))
     callbacks += list(extra_callbacks)
     if initial_epoch >= args.epochs:
         print(f"{run_dir} finished {initial_epoch} epochs already (--epochs {args.epochs}); nothing to do.")
