@@ -5,7 +5,8 @@
 ``([images, camera], targets)``:
 
 * ``images``: (B, S, S, 3) float32, preprocessed as the original (ImageNet
-  normalization, longer side resized to S, zero padding bottom/right).
+  normalization, longer side resized to S, zero padding bottom/right); with
+  ``train_crop`` a (B, C, C, 3) window of that input (``generators.crop``).
 * ``camera``: (B, 6) float32 ``[fx, fy, cx, cy, translation_scale_norm, scale]``.
 * ``targets``: dict of float32 arrays over the A anchors of the input
   (A = 49104 at S = 512), ``classification``, ``regression`` and
