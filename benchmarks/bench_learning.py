@@ -130,6 +130,11 @@ VARIANTS = {
     "swapped": dict(flags=["--loss-points", "cube", "--loss-model-from", str(PARTNER[1])], paper=0.83,
                     data="swapped", what=f"the bunny trained with the {PARTNER[0]}'s cube corners in the loss"),
     "scale": dict(flags=SCALE, paper=0.83, what="the recipe with ePose's scale subnet (learned size)"),
+    # In the shared point term a smaller object sits nearer to all target points while the rotation is
+    # off, for an asymmetric object too: the size's own term at the true pose has its minimum at the size.
+    "scale_apart": dict(flags=SCALE + ["--scale-loss", "apart"], paper=None,
+                        what="as scale, the point loss at the true size and the size its own point loss at the "
+                             "true pose"),
     # The paper's fix of a collapsing size, on the bunny, where the linear output collapses too.
     "scale_exp_offset_bunny": dict(flags=SCALE + ["--scale-activation", "exp_offset"], paper=None,
                                    what="as scale with scale = exp(raw) + 0.2"),
@@ -140,6 +145,9 @@ VARIANTS = {
     "scale_exp_offset_volume": dict(
         flags=ONE_CLASS + ["--scale-activation", "exp_offset", "--symmetric-loss", "add_s_volume"], paper=None,
         data="occlusion", what="as scale_exp_offset with the per-axis extent term on symmetric objects"),
+    "scale_linear_apart": dict(flags=ONE_CLASS + ["--scale-activation", "linear", "--scale-loss", "apart"],
+                               paper=None, data="occlusion",
+                               what="as scale_linear with the size's own point loss at the true pose"),
     "no_symmetric": dict(flags=ONE_CLASS + ["--scale-activation", "linear"], paper=0.13, data="occlusion",
                          subcommand=["--object-ids", *ASYMMETRIC_OCCLUSION_IDS],
                          what="as scale_linear with the symmetric objects left out"),

@@ -94,7 +94,7 @@ def run_losses(train_args, generator):
                         symmetric_loss=train_args.symmetric_loss, volume_weight=train_args.volume_weight,
                         num_rotation_parameters=ROTATION_PARAMETERS[train_args.rotation],
                         pose_loss=train_args.pose_loss, rotation_weight=train_args.rotation_weight,
-                        pose_weighting=train_args.pose_weighting)
+                        pose_weighting=train_args.pose_weighting, scale_loss=train_args.scale_loss)
 
 
 def single_object_images(model, generator, num_rotation_parameters, augment_seed=None, chunk=16):

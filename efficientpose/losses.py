@@ -45,7 +45,8 @@ import numpy as np
 import tensorflow as tf
 
 from efficientpose.rotations import axis_angle_to_matrix, rotation_matrix
-from epose.core.config import DEFAULT_LOSS_WEIGHTS, POSE_LOSSES, POSE_WEIGHTINGS, ROTATION_PARAMETERS
+from epose.core.config import (DEFAULT_LOSS_WEIGHTS, POSE_LOSSES, POSE_WEIGHTINGS, ROTATION_PARAMETERS,
+                                SCALE_LOSSES)
 from epose.core.outputs import (
     NUM_ROTATION_PARAMETERS,
     transformation_target_layout,
@@ -286,6 +287,17 @@ class TransformationLoss(keras.losses.Loss):
     error (docs/RESULTS.md says what each form reached in training).
     Both forms are 0 exactly at the true pose.
 
+    ``scale_loss="apart"`` (with ``scale_subnet``) takes the predicted scale
+    out of the point term, whose predicted points then carry the true scale
+    (``R_pred (p * s_true) + t``), and adds a term of its own: the point
+    distance at the true rotation and translation, ``mean_k |p_k * (s_pred -
+    s_true)|`` (mm; weighed like the point term, by ``rotation_weight``). In
+    the shared point term of ePose (``"shared"``) a smaller object sits nearer
+    to all target points whenever the rotation is off, so the size shrinks
+    while the rotation is still being learned, for asymmetric objects as for
+    symmetric ones; the scale's own term has its minimum at the true size
+    whatever the rotation. Both forms are 0 exactly at the true pose and size.
+
     ``pose_weighting="instance"`` averages each object instance's positive
     anchors first, then the instances, so that every object of the batch
     weighs the same. In the original's mean over anchors an object weighs by
@@ -308,7 +320,8 @@ class TransformationLoss(keras.losses.Loss):
         pose_loss: str. ``"joint"`` (the original's: one point loss of the
             whole pose) or ``"disentangled"`` (see above).
         rotation_weight: float > 0. Factor of the point term (rotation and
-            scale) of the disentangled form against its translation term; 1
+            scale, or the rotation and the scale's own term with
+            ``scale_loss="apart"``) of the disentangled form against its translation term; 1
             weighs a mm of either alike. The joint form has one term, so it
             takes only 1. From random weights the translation term dominates
             the gradient on the layers the heads share (``python benchmark.py
@@ -316,6 +329,9 @@ class TransformationLoss(keras.losses.Loss):
         pose_weighting: str. ``"anchor"`` (the original's: the mean over
             positive anchors) or ``"instance"`` (the mean over instances of
             the mean over their anchors).
+        scale_loss: str. ``"shared"`` (ePose's: the predicted scale in the
+            point term) or ``"apart"`` (its own term, see above); ``"apart"``
+            requires ``scale_subnet=True``.
 
     Call:
         y_true: (B, A, T + 3), T = ``transformation_width(scale_subnet)``: rotation
@@ -338,6 +354,7 @@ class TransformationLoss(keras.losses.Loss):
         pose_loss="joint",
         rotation_weight=1.0,
         pose_weighting="anchor",
+        scale_loss="shared",
         name="transformation_loss",
         **kwargs,
     ):
@@ -376,6 +393,13 @@ class TransformationLoss(keras.losses.Loss):
                 "or pose_loss='disentangled'.")
         if pose_weighting not in POSE_WEIGHTINGS:
             raise ValueError(f"pose_weighting ({pose_weighting!r}) must be one of {POSE_WEIGHTINGS}.")
+        if scale_loss not in SCALE_LOSSES:
+            raise ValueError(f"scale_loss ({scale_loss!r}) must be one of {SCALE_LOSSES}.")
+        if scale_loss == "apart" and not scale_subnet:
+            raise ValueError(
+                f"scale_loss ({scale_loss!r}) gives the predicted scale its own term, which needs "
+                "scale_subnet=True; without a scale output give scale_loss='shared'.")
+        self.scale_loss = scale_loss
         self.pose_weighting = pose_weighting
         self.rotation_weight = rotation_weight
         self.pose_loss = pose_loss
@@ -419,9 +443,11 @@ class TransformationLoss(keras.losses.Loss):
         p = self._split(pred, self.num_rotation_parameters)
         points_true = transform_points(prior, t["rotation"], t["translation"], t["scale"])
         disentangled = self.pose_loss == "disentangled"
+        apart = self.scale_loss == "apart"
         # Disentangled: the rotation term sees the true translation, the translation has its own term.
+        # Scale apart: the point term sees the true scale, the scale has its own term.
         points_pred = transform_points(prior, p["rotation"], t["translation"] if disentangled else p["translation"],
-                                       p["scale"])
+                                       t["scale"] if apart else p["scale"])
 
         # One loss per positive anchor, in the order of ``positive``: ADD on asymmetric, ADD-S on symmetric ones.
         asymmetric = tf.logical_not(is_symmetric)
@@ -430,7 +456,12 @@ class TransformationLoss(keras.losses.Loss):
             [tf.boolean_mask(anchors, asymmetric), tf.boolean_mask(anchors, is_symmetric)],
             [add_distance(tf.boolean_mask(points_pred, asymmetric), tf.boolean_mask(points_true, asymmetric)),
              add_s_distance(tf.boolean_mask(points_pred, is_symmetric), tf.boolean_mask(points_true, is_symmetric))])
-        per_anchor = tf.reshape(per_anchor, [-1]) * self.rotation_weight
+        per_anchor = tf.reshape(per_anchor, [-1])
+        if apart:
+            # |R_true (p * s_pred) - R_true (p * s_true)|: a rotation keeps lengths.
+            per_anchor += tf.reduce_mean(
+                _safe_sqrt(tf.reduce_sum(tf.square(prior * (p["scale"] - t["scale"])[:, None, :]), axis=-1)), axis=-1)
+        per_anchor *= self.rotation_weight
         if disentangled:
             per_anchor += _safe_sqrt(tf.reduce_sum(tf.square(p["translation"] - t["translation"]), axis=-1))
 
@@ -469,13 +500,14 @@ class TransformationLoss(keras.losses.Loss):
             pose_loss=self.pose_loss,
             rotation_weight=self.rotation_weight,
             pose_weighting=self.pose_weighting,
+            scale_loss=self.scale_loss,
         )
         return config
 
 
 def build_losses(model_points, scale_subnet=False, symmetric_loss="add_s", volume_weight=1.0,
                  focal_gamma=ORIGINAL_FOCAL_GAMMA, num_rotation_parameters=NUM_ROTATION_PARAMETERS,
-                 pose_loss="joint", rotation_weight=1.0, pose_weighting="anchor"):
+                 pose_loss="joint", rotation_weight=1.0, pose_weighting="anchor", scale_loss="shared"):
     """The ``loss`` dict for ``model.compile``, keyed by output name.
 
     Args:
@@ -491,6 +523,8 @@ def build_losses(model_points, scale_subnet=False, symmetric_loss="add_s", volum
         rotation_weight: float > 0. The disentangled form's rotation-term factor.
         pose_weighting: str. ``"anchor"`` (the original's) or ``"instance"``
             (``TransformationLoss``).
+        scale_loss: str. ``"shared"`` (ePose's) or ``"apart"``
+            (``TransformationLoss``; with ``scale_subnet``).
 
     Returns:
         dict: ``{"classification": FocalLoss, "regression": SmoothL1Loss,
@@ -509,5 +543,6 @@ def build_losses(model_points, scale_subnet=False, symmetric_loss="add_s", volum
             pose_loss=pose_loss,
             rotation_weight=rotation_weight,
             pose_weighting=pose_weighting,
+            scale_loss=scale_loss,
         ),
     }

@@ -256,7 +256,8 @@ class EfficientPoseModel(keras.Model):
 
     # === Training ===
     def compile(self, optimizer=None, loss=None, loss_weights=None, *, model_points=None, symmetric_loss="add_s",
-                volume_weight=1.0, pose_loss="joint", rotation_weight=1.0, pose_weighting="anchor", **kwargs):
+                volume_weight=1.0, pose_loss="joint", rotation_weight=1.0, pose_weighting="anchor", scale_loss="shared",
+                **kwargs):
         """keras.Model.compile with the original's training defaults.
 
         Args:
@@ -279,6 +280,9 @@ class EfficientPoseModel(keras.Model):
             pose_weighting: ``"anchor"`` (the original's mean over positive
                 anchors) or ``"instance"`` (every object instance alike), with
                 ``loss=None``.
+            scale_loss: ``"shared"`` (ePose's: the predicted scale in the point
+                term) or ``"apart"`` (the scale's own term; a model with the scale
+                subnet), with ``loss=None``.
             **kwargs: further ``keras.Model.compile`` arguments (``metrics``,
                 ``run_eagerly``, ``jit_compile``, ...).
         """
@@ -292,7 +296,8 @@ class EfficientPoseModel(keras.Model):
                                 num_rotation_parameters=self._model_config.num_rotation_parameters,
                                 symmetric_loss=symmetric_loss, volume_weight=volume_weight,
                                 focal_gamma=ORIGINAL_FOCAL_GAMMA, pose_loss=pose_loss,
-                                rotation_weight=rotation_weight, pose_weighting=pose_weighting)
+                                rotation_weight=rotation_weight, pose_weighting=pose_weighting,
+                                scale_loss=scale_loss)
         elif model_points is not None:
             raise ValueError("compile() got both loss= and model_points=; model_points= only builds the default "
                              "losses, so pass one of them.")

@@ -52,6 +52,9 @@ DEPTH_FORMS = ("raw", "anchor", "box")
 DEFAULT_LOSS_WEIGHTS = {"classification": 1.0, "regression": 1.0, "transformation": 0.02}
 # Forms of the pose term: the original's one point loss, or rotation and translation apart.
 POSE_LOSSES = ("joint", "disentangled")
+# Where the pose term takes a learned scale from: the predicted one in the point term (ePose's), or the
+# true one there, the predicted scale then having its own term at the true rotation and translation.
+SCALE_LOSSES = ("shared", "apart")
 # How the pose term averages its anchors: each positive anchor alike (the original's, so an object near
 # the camera, which covers more anchors, weighs more), or each object instance alike.
 POSE_WEIGHTINGS = ("anchor", "instance")

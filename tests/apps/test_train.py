@@ -226,6 +226,8 @@ def test_parse_args_fills_the_dataset_defaults_and_checks_them(dataset, tmp_path
         ["--rotation-weight", "10", "linemod", dataset], capsys)
     args = training.parse_args(["--pose-loss", "disentangled", "--rotation-weight", "10", "linemod", dataset])
     assert args.rotation_weight == 10.0
+    assert training.parse_args(["--scale-subnet", "--scale-loss", "apart", "linemod", dataset]).scale_loss == "apart"
+    assert training.parse_args(["linemod", dataset]).scale_loss == "shared"
     assert "drop the 'linemod ...' arguments" in _bad(["--resume", str(tmp_path), "linemod", dataset], capsys)
 
 

@@ -66,7 +66,7 @@ def smooth_l1_numpy(y_true, y_pred, sigma):
 
 
 def transformation_numpy(y_true, y_pred, points, scale_subnet, symmetric_loss="add_s", volume_weight=1.0,
-                         pose_loss="joint", rotation_weight=1.0, pose_weighting="anchor"):
+                         pose_loss="joint", rotation_weight=1.0, pose_weighting="anchor", scale_loss="shared"):
     w = 9 if scale_subnet else 6
     values, instances = [], []
     for b, a in zip(*np.nonzero(y_true[..., -1] == 1)):
@@ -77,15 +77,18 @@ def transformation_numpy(y_true, y_pred, points, scale_subnet, symmetric_loss="a
         s_pred = p[3:6] if scale_subnet else np.ones(3)
         target = Rotation.from_rotvec(t[:3] * np.pi).apply(prior * s_true) + t[w - 3 : w]
         t_used = t[w - 3 : w] if pose_loss == "disentangled" else p[w - 3 : w]
-        pred = Rotation.from_rotvec(p[:3] * np.pi).apply(prior * s_pred) + t_used
+        s_used = s_true if scale_loss == "apart" else s_pred
+        pred = Rotation.from_rotvec(p[:3] * np.pi).apply(prior * s_used) + t_used
+        # The scale's own term: the point distance at the true rotation and translation.
+        own = np.linalg.norm(prior * (s_pred - s_true), axis=-1).mean() if scale_loss == "apart" else 0.0
         if t[w] == 1:
             dist = np.linalg.norm(target[:, None, :] - pred[None, :, :], axis=-1)
-            value = rotation_weight * dist.min(axis=1).mean()
+            value = rotation_weight * (dist.min(axis=1).mean() + own)
             if symmetric_loss == "add_s_volume":
                 radius = np.linalg.norm(prior * s_true, axis=-1).mean()
                 value += volume_weight * radius * np.abs(np.log(s_pred / s_true)).mean()
         else:
-            value = rotation_weight * np.linalg.norm(target - pred, axis=-1).mean()
+            value = rotation_weight * (np.linalg.norm(target - pred, axis=-1).mean() + own)
         if pose_loss == "disentangled":
             value += np.linalg.norm(p[w - 3 : w] - t[w - 3 : w])
         values.append(value)
@@ -446,6 +449,62 @@ def test_plain_add_s_collapses_and_the_volume_term_stops_it():
     assert scales[np.argmin(volume)] == 1.0
     assert volume[shrunk] - volume[one] > plain[shrunk] - plain[one]
     assert volume[shrunk] > volume[one]
+
+
+@pytest.mark.parametrize("pose_loss, rotation_weight, symmetric_loss",
+                         [("joint", 1.0, "add_s"), ("disentangled", 3.0, "add_s"), ("disentangled", 1.0, "add_s_volume")])
+def test_scale_apart_matches_numpy(pose_loss, rotation_weight, symmetric_loss):
+    points, y_true, y_pred = transformation_inputs(np.random.default_rng(21), True)
+    loss = TransformationLoss(points, scale_subnet=True, symmetric_loss=symmetric_loss, pose_loss=pose_loss,
+                              rotation_weight=rotation_weight, scale_loss="apart")
+    expected = transformation_numpy(y_true, y_pred, points, True, symmetric_loss, pose_loss=pose_loss,
+                                    rotation_weight=rotation_weight, scale_loss="apart")
+    np.testing.assert_allclose(float(loss(y_true, y_pred)), expected, rtol=1e-4)
+    shared = TransformationLoss(points, scale_subnet=True, symmetric_loss=symmetric_loss, pose_loss=pose_loss,
+                                rotation_weight=rotation_weight)
+    assert abs(float(shared(y_true, y_pred)) - expected) > 1e-2 * expected
+    assert float(loss(y_true, y_true[..., :9].copy())) < 1e-3
+    restored = TransformationLoss.from_config(json.loads(json.dumps(loss.get_config())))
+    assert restored.scale_loss == "apart"
+    np.testing.assert_allclose(float(restored(y_true, y_pred)), expected, rtol=1e-4)
+
+
+@pytest.mark.parametrize("symmetric", [0, 1])
+def test_with_the_scale_apart_a_rotation_error_no_longer_rewards_a_smaller_object(symmetric):
+    """A box seen with a 45 degree rotation error about z, the scale swept.
+
+    In the shared point term (ADD for the asymmetric box, ADD-S for the symmetric one) a smaller
+    box scores better; with the scale apart the minimum is the true size, and the
+    rotation error's share no longer depends on the predicted scale.
+    """
+    points = cube_corners([80, 60, 100])[None].astype(np.float32)
+    scales = np.round(np.linspace(0.3, 1.3, 21), 3)
+    y_true = np.tile(np.array([[[0, 0, 0, 1.1, 0.9, 1, 0, 0, 500, symmetric, 0, 1]]], np.float32), (len(scales), 1, 1))
+    y_pred = np.tile(np.array([[[0, 0, 0.25, 1, 1, 1, 0, 0, 500]]], np.float32), (len(scales), 1, 1))
+    y_pred[:, 0, 3:6] = scales[:, None] * y_true[:, 0, 3:6]
+
+    def per_scale(scale_loss):
+        loss = TransformationLoss(points, scale_subnet=True, scale_loss=scale_loss)
+        return np.array([float(loss(y_true[i : i + 1], y_pred[i : i + 1])) for i in range(len(scales))])
+
+    shared, apart = per_scale("shared"), per_scale("apart")
+    one = int(np.where(scales == 1.0)[0][0])
+    assert scales[np.argmin(shared)] < 1.0 and shared.min() < shared[one] - 0.1
+    assert scales[np.argmin(apart)] == 1.0
+    # At the true size the two agree; off it the rotation's share stays, and the scale's own term is
+    # |p * (s - 1) s_true|, linear in |s - 1|.
+    np.testing.assert_allclose(apart[one], shared[one], rtol=1e-6)
+    own = apart - apart[one]
+    radius = float(np.mean(np.linalg.norm(points[0] * y_true[0, 0, 3:6], axis=-1)))
+    np.testing.assert_allclose(own, radius * np.abs(scales - 1.0), rtol=1e-4, atol=1e-3)
+
+
+def test_scale_apart_needs_the_scale_subnet_and_a_known_name():
+    points = cube_corners([80, 60, 100])[None].astype(np.float32)
+    with pytest.raises(ValueError, match="scale_subnet=True"):
+        TransformationLoss(points, scale_loss="apart")
+    with pytest.raises(ValueError, match="scale_loss"):
+        TransformationLoss(points, scale_subnet=True, scale_loss="separate")
 
 
 def test_descent_on_the_scale_collapses_the_volume_under_plain_add_s_only():

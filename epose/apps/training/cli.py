@@ -23,7 +23,7 @@ from epose.apps.training.resume import resumed_arguments
 from epose.core.cli import InputError, check_output_folder, positive_float, positive_int, reading, share_options
 from epose.core.cli import parse_args as parse_shared_options
 from epose.core.config import (DEFAULT_LOSS_WEIGHTS, DEPTH_FORMS, IMAGENET_NOTOP_SHA256, ORIGINAL_LEARNING_RATE,
-                               POSE_LOSSES, POSE_WEIGHTINGS, ROTATION_PARAMETERS)
+                               POSE_LOSSES, POSE_WEIGHTINGS, ROTATION_PARAMETERS, SCALE_LOSSES)
 from epose.core.outputs import INFERENCE_SCORE_THRESHOLD
 from epose.core.preprocessing import input_size_for_phi
 from generators.registry import (DATASET_USAGE, DATASETS, DatasetError, add_dataset_subcommands, check_dataset_path,
@@ -155,6 +155,10 @@ def _epose_options(parser):
     parser.add_argument("--pose-weighting", choices=POSE_WEIGHTINGS, default="anchor",
                         help="anchor: the original's mean of the pose loss over positive anchors (an object near "
                              "the camera covers more of them and weighs more); instance: every object alike")
+    parser.add_argument("--scale-loss", choices=SCALE_LOSSES, default="shared",
+                        help="with --scale-subnet: shared (ePose: the predicted size in the pose's point loss, "
+                             "where a smaller object scores better while the rotation is off) or apart (the "
+                             "point loss at the true size, the size its own point loss at the true pose)")
 
 
 def _run_options(parser):
@@ -260,6 +264,9 @@ def validate_args(args) -> None:
         raise BadInput(f"--rotation-weight {args.rotation_weight:g} weighs the rotation against the translation "
                        f"term of --pose-loss disentangled; --pose-loss {args.pose_loss} has one term: add "
                        "--pose-loss disentangled or drop --rotation-weight")
+    if args.scale_loss != "shared" and not args.scale_subnet:
+        raise BadInput(f"--scale-loss {args.scale_loss} gives the predicted size its own loss term, which needs "
+                       "--scale-subnet: add --scale-subnet or drop --scale-loss")
     if args.one_class and not entry.one_class:
         one_class_datasets = [name for name, other in DATASETS.items() if other.one_class]
         raise BadInput(f"--one-class applies to {' and '.join(one_class_datasets)}, not to {entry.name}")

@@ -123,4 +123,4 @@ def compile_model(model, generator, args) -> None:
                   symmetric_loss=args.symmetric_loss, volume_weight=args.volume_weight,
                   pose_loss=args.pose_loss,
                   rotation_weight=args.rotation_weight, pose_weighting=args.pose_weighting,
-                  run_eagerly=bool(args.run_eagerly))
+                  scale_loss=args.scale_loss, run_eagerly=bool(args.run_eagerly))
