@@ -366,6 +366,39 @@ class Generator:
             ``(inputs, targets)``, or with ``debug=True`` ``(inputs, targets,
             annotations_group)`` (annotations in network-input pixels).
         """
+        image_group, annotations_group = self._prepared_group(group, rng, window=True)
+        inputs = self.compute_inputs(image_group, annotations_group)
+        targets = self.compute_targets(image_group, annotations_group)
+        if debug:
+            return inputs, targets, annotations_group
+        return inputs, targets
+
+    def whole_image_inputs(self, index, data_pass=None):
+        """Inputs of batch ``index`` of pass ``data_pass`` over the data as whole images at ``image_size``.
+
+        With ``train_crop`` these are the images that the batch's windows are
+        cut from, with the same augmentation (the window is drawn after it);
+        without, the batch's own inputs. They hold no targets, since the
+        anchors are those of ``input_size``. The BatchNorm statistics of the
+        model evaluated at ``image_size`` are taken on them.
+
+        Args:
+            index: int. Batch of the pass (wrapping around).
+            data_pass: int or None. The pass's order and augmentation
+                (``epoch_order``, ``augmentation_rng``); None: the current epoch's.
+
+        Returns:
+            ``(image (B, S, S, 3) float32, camera (B, 6) float32)``, S = ``image_size``.
+        """
+        if data_pass is None:
+            group, rng = self.batch_indices(index), self.batch_rng(index)
+        else:
+            group, rng = self.batch_group(self.epoch_order(data_pass), index), self.augmentation_rng(data_pass, index)
+        return tuple(self.compute_inputs(*self._prepared_group(group, rng, window=False)))
+
+    def _prepared_group(self, group, rng, window):
+        """(images, annotations) of the images ``group``, augmented with ``rng`` (None: unseeded) and
+        preprocessed; with ``window`` False never cut to ``train_crop``."""
         rng = rng if rng is not None else np.random.default_rng()
         image_group, mask_group, group = self.load_readable_group(group)
         annotations_group = self.load_annotations_group(group)
@@ -374,13 +407,7 @@ class Generator:
         image_group, annotations_group = self.random_transform_group(
             image_group, annotations_group, mask_group, camera_matrix_group, rng
         )
-        image_group, annotations_group = self.preprocess_group(image_group, annotations_group, camera_matrix_group,
-                                                               rng)
-        inputs = self.compute_inputs(image_group, annotations_group)
-        targets = self.compute_targets(image_group, annotations_group)
-        if debug:
-            return inputs, targets, annotations_group
-        return inputs, targets
+        return self.preprocess_group(image_group, annotations_group, camera_matrix_group, rng, window=window)
 
     def load_readable_group(self, group):
         """Images and masks of ``group``, each unreadable one replaced by the next readable image.
@@ -500,20 +527,21 @@ class Generator:
         """(N,) grey value of each instance in the mask, or None (any non-zero pixel)."""
         return None
 
-    def preprocess_group(self, image_group, annotations_group, camera_matrix_group, rng=None):
+    def preprocess_group(self, image_group, annotations_group, camera_matrix_group, rng=None, window=True):
         for n in range(len(image_group)):
             image_group[n], annotations_group[n] = self.preprocess_group_entry(
-                image_group[n], annotations_group[n], camera_matrix_group[n], rng
+                image_group[n], annotations_group[n], camera_matrix_group[n], rng, window=window
             )
         return image_group, annotations_group
 
-    def preprocess_group_entry(self, image, annotations, camera_matrix, rng=None):
-        """Resizes the image (and with ``train_crop`` crops it); boxes and 2D centres to network-input pixels.
+    def preprocess_group_entry(self, image, annotations, camera_matrix, rng=None, window=True):
+        """Resizes the image (and with ``train_crop`` and ``window`` cuts its window); boxes and 2D centres
+        to network-input pixels.
 
         Adds ``transformation_targets`` (N, W - 1), ``camera_parameters`` (6,)
         and ``valid_extent`` (height, width of the resized image in the
         input, pixels). ``rotations`` stay in radians (the targets hold
-        rotation / pi). ``rng`` draws the crop's window (None: unseeded).
+        rotation / pi). ``rng`` draws the window (None: unseeded).
         """
         height, width = image.shape[:2]
         image, scale = self.preprocess_image(image)
@@ -521,7 +549,7 @@ class Generator:
         annotations["bboxes"] = annotations["bboxes"] * scale
         annotations["translations_x_y_2D"] = annotations["translations_x_y_2D"] * scale
         content = (int(height * scale + 0.5), int(width * scale + 0.5))
-        if self.train_crop is not None:
+        if self.train_crop is not None and window:
             rng = rng if rng is not None else np.random.default_rng()
             offset = crop.crop_window(annotations["bboxes"], content, self.train_crop, rng)
             image = crop.crop_image(image, offset, self.train_crop)
@@ -534,7 +562,8 @@ class Generator:
         annotations["camera_parameters"] = self.get_camera_parameter_input(
             camera_matrix, scale, self.translation_scale_norm
         )
-        annotations["valid_extent"] = content if self.ignore_padding_anchors else (self.input_size, self.input_size)
+        side = self.input_size if window else self.image_size
+        annotations["valid_extent"] = content if self.ignore_padding_anchors else (side, side)
         return image, annotations
 
     def compute_inputs(self, image_group, annotations_group):

@@ -98,16 +98,20 @@ def test_the_built_in_data_trains_with_the_recipe_unless_an_option_is_given(tmp_
 
 
 class _Batches:
-    """A generator's face as the recalibration reads it: len() and [index] -> ((image, camera), targets)."""
+    """A generator's face as the recalibration reads it: len() and whole_image_inputs(index, data_pass)
+    -> (image, camera); the passes over the data read ``images`` in a rotated order."""
 
     def __init__(self, images):
         self.images = images
+        self.passes = []
 
     def __len__(self):
         return len(self.images)
 
-    def __getitem__(self, index):
-        return (self.images[index], np.zeros((len(self.images[index]), 6), np.float32)), {}
+    def whole_image_inputs(self, index, data_pass=None):
+        self.passes.append(data_pass)
+        image = self.images[(index + (data_pass or 0)) % len(self.images)]
+        return image, np.zeros((len(image), 6), np.float32)
 
 
 def test_batchnorm_recalibration_moves_stale_statistics_to_the_current_features():
@@ -136,15 +140,17 @@ def test_batchnorm_recalibration_moves_stale_statistics_to_the_current_features(
     recalibrated = norm.moving_mean.numpy().copy(), norm.moving_variance.numpy().copy()
     norm.moving_mean.assign(np.full(4, -7.0, np.float32))
     norm.moving_variance.assign(np.full(4, 9.0, np.float32))
-    recalibration.on_epoch_end(1)
+    recalibration.on_epoch_end(0)
     np.testing.assert_allclose(norm.moving_mean.numpy(), recalibrated[0], rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(norm.moving_variance.numpy(), recalibrated[1], rtol=1e-6, atol=1e-6)
-    # Three batches with momentum 0.5 by hand: (0.25 m0 + 0.5 m1 + m2) / (1.75) for the means.
+    # Three batches with momentum 0.5 by hand: (0.25 m0 + 0.5 m1 + m2) / (1.75) for the means; at the
+    # end of epoch 2 they are the batches of pass 2 over the data, which reads images 2, 0, 1.
     exact = callbacks.BatchNormRecalibration(_Batches(images[:3]), batches=3, momentum=0.5)
     exact.set_model(model)
-    exact.on_epoch_end(0)
+    exact.on_epoch_end(2)
+    assert exact.generator.passes == [2, 2, 2]
     means = [conv(x).numpy().mean((0, 1, 2)) for x in images[:3]]
-    np.testing.assert_allclose(norm.moving_mean.numpy(), (0.25 * means[0] + 0.5 * means[1] + means[2]) / 1.75,
+    np.testing.assert_allclose(norm.moving_mean.numpy(), (0.25 * means[2] + 0.5 * means[0] + means[1]) / 1.75,
                                rtol=1e-5, atol=1e-5)
     frozen = callbacks.BatchNormRecalibration(_Batches(images))
     norm.trainable = False

@@ -284,10 +284,8 @@ def test_train_crop_trains_on_windows_and_keeps_the_run_at_the_image_size(datase
     for a, b in zip(result.model.weights, trainer.values):
         np.testing.assert_array_equal(np.array(a), b)
     # The BatchNorm statistics are those of whole 256 px training images, in both models.
-    generators = training.create_generators(training.parse_args(argv))
-    assert generators["train"].input_size == 128 and generators["recalibration"].input_size == 256
-    assert "recalibration" not in training.create_generators(training.parse_args(
-        BASE + ["linemod", dataset, "--object-id", "1"]))
+    train = training.create_generators(training.parse_args(argv))["train"]
+    assert train.input_size == 128 and train.whole_image_inputs(0)[0].shape[1:3] == (256, 256)
     rebuilt = training.load_run_model(result.run_dir, weights="last")
     best = training.load_run_model(result.run_dir)
     assert rebuilt.config.input_size == 256

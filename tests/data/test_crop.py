@@ -107,3 +107,22 @@ def test_the_crop_is_seeded_and_only_the_training_input_changes(dataset):
     np.testing.assert_array_equal(first[0][1], again[0][1])
     with pytest.raises(ValueError, match="smaller than the image size"):
         LinemodGenerator(dataset, 1, image_size=256, train_crop=256)
+
+
+def test_whole_image_inputs_are_the_images_the_windows_are_cut_from(dataset):
+    """The BatchNorm statistics of the model evaluated at image_size are taken on these: the same
+    images and augmentation as the windows of the same batch and pass, uncut."""
+    kwargs = dict(image_size=256, shuffle=True, seed=3, batch_size=2, use_6dof_augmentation=True)
+    whole = LinemodGenerator(dataset, 1, **kwargs)
+    cropped = LinemodGenerator(dataset, 1, train_crop=128, **kwargs)
+    for data_pass in (None, 2):
+        images, camera = cropped.whole_image_inputs(1, data_pass=data_pass)
+        order = whole.epoch_order(data_pass or 0)
+        (expected, expected_camera), _ = whole.compute_inputs_targets(
+            whole.batch_group(order, 1), rng=whole.augmentation_rng(data_pass or 0, 1))
+        assert images.shape == (2, 256, 256, 3)
+        np.testing.assert_array_equal(images, expected)
+        np.testing.assert_array_equal(camera, expected_camera)
+    # Each pass has its own images and augmentations; without train_crop they are the batch's inputs.
+    assert not np.array_equal(cropped.whole_image_inputs(1, data_pass=2)[0], cropped.whole_image_inputs(1)[0])
+    np.testing.assert_array_equal(whole.whole_image_inputs(0)[0], whole[0][0][0])

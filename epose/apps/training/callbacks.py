@@ -339,13 +339,16 @@ class BatchNormRecalibration(keras.callbacks.Callback):
     layer held before, and so the same in every worker of a multi-worker run,
     whose replicas each kept their own during the epoch.
 
-    The statistics are those of the inputs the evaluated model sees: with
-    ``--train-crop`` they are taken on whole training images at the run's
-    input size, on that model (``target``), since windows that always hold
-    the object have other feature statistics than a whole image.
+    The statistics are those of the inputs the evaluated model sees: whole
+    training images at the run's input size (``whole_image_inputs``), with
+    ``--train-crop`` on that model (``target``), since windows that always
+    hold the object have other feature statistics than a whole image. They
+    are the first ``batches`` batches of the pass over the training data whose
+    number is the epoch's, so every epoch sees other images and augmentations.
 
     Args:
-        generator: a training generator (its batches are read, not consumed).
+        generator: the training generator (``len()`` and ``whole_image_inputs(index, data_pass)``; its
+            batches are read, not consumed).
         batches: int >= 1. Forward passes per recalibration.
         momentum: float in [0, 1). Momentum of the moving averages during
             the recalibration (0.8: the last batches dominate).
@@ -367,8 +370,8 @@ class BatchNormRecalibration(keras.callbacks.Callback):
         return [layer for layer in self.recalibrated._flatten_layers()
                 if isinstance(layer, keras.layers.BatchNormalization) and layer.trainable]
 
-    def _batch(self, index):
-        inputs, _ = self.generator[index % len(self.generator)]
+    def _batch(self, epoch, index):
+        inputs = self.generator.whole_image_inputs(index % len(self.generator), data_pass=epoch)
         return tuple(np.asarray(x, np.float32) for x in inputs)
 
     def on_epoch_end(self, epoch, logs=None):
@@ -389,7 +392,7 @@ class BatchNormRecalibration(keras.callbacks.Callback):
             layer.moving_variance.assign(np.zeros(layer.moving_variance.shape, "float32"))
         try:
             for index in range(self.batches):
-                self._forward(*self._batch(index))
+                self._forward(*self._batch(epoch, index))
         finally:
             for layer, momentum in zip(layers, saved):
                 layer.momentum = momentum
@@ -635,14 +638,14 @@ def _evaluation(model, validation_generator, args, tensorboard_dir):
 
 
 def create_callbacks(model, validation_generator, args, run_dir, config, state, write_files=True,
-                     train_generator=None, write_config=False, trainer=None, recalibration_generator=None) -> list:
+                     train_generator=None, write_config=False, trainer=None) -> list:
     """The training callbacks, in the order they must run at the end of an epoch.
 
     NaN guard -> progress (adds images_per_second to the logs) -> TensorBoard
     (losses, learning rate, images/s in ``logs/train``) -> BatchNorm
     recalibration (trained BatchNorm only; with a ``trainer`` other than
     ``model``, ``--train-crop``: the fitted model's weights are copied to
-    ``model``, which is recalibrated on ``recalibration_generator``'s whole
+    ``model``, which is recalibrated on the training generator's whole
     images and copied back) -> evaluation (adds ADD, ADD-S,
     ADD(-S), ... to the logs; writes them and drawn poses to
     ``logs/evaluation``) -> best checkpoint -> ReduceLROnPlateau -> history
@@ -663,8 +666,7 @@ def create_callbacks(model, validation_generator, args, run_dir, config, state, 
         callbacks.append(CopyWeights(target=model))
     if args.no_freeze_bn and train_generator is not None:
         if windows:
-            callbacks += [BatchNormRecalibration(recalibration_generator or train_generator, target=model),
-                          CopyWeights(source=model)]
+            callbacks += [BatchNormRecalibration(train_generator, target=model), CopyWeights(source=model)]
         else:
             callbacks.append(BatchNormRecalibration(train_generator))
     if args.evaluation:

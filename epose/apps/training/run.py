@@ -86,8 +86,8 @@ def create_generators(args, augment=True) -> dict:
 
     Returns:
         dict ``train`` (augmented unless ``augment`` is False, shuffled; windows with
-        ``--train-crop``), with ``--train-crop`` ``recalibration`` (the same split, whole
-        images at ``--image-size``) and ``validation`` (test split, in order, no
+        ``--train-crop``, whose whole images its ``whole_image_inputs`` gives) and
+        ``validation`` (test split, in order, no
         augmentation), the latter with the training split's class priors where the
         dataset has no meshes. Raises
         ``registry.DatasetError`` for a dataset that cannot be read.
@@ -107,11 +107,6 @@ def create_generators(args, augment=True) -> dict:
         use_color_augmentation=augment and not args.no_color_augmentation, train_crop=getattr(args, "train_crop", None),
         **options, **augmentation)
     generators = {"train": train}
-    if train.train_crop is not None:
-        # Whole training images at the run's input size, for the BatchNorm statistics of the evaluated model.
-        generators["recalibration"] = registry.create_generator(
-            args, "train", shuffle=True, use_6dof_augmentation=train.use_6dof_augmentation,
-            use_color_augmentation=train.use_color_augmentation, **options, **augmentation)
     if not registry.dataset_entry(args.dataset_type).has_meshes:
         options["size_priors"] = train.size_priors_m
     generators["validation"] = registry.create_generator(args, "test", shuffle=False, use_6dof_augmentation=False,
@@ -291,7 +286,7 @@ def _train(args, run_dir, state, extra_callbacks) -> TrainResult:
         write_atomically(run_dir / CONFIG_FILE, json.dumps(config, indent=2, default=str))
     callbacks = create_callbacks(model, validation_generator, args, run_dir, config, state, write_files,
                                  train_generator=train_generator, write_config=args.resume is not None,
-                                 trainer=trainer, recalibration_generator=generators.get("recalibration"))
+                                 trainer=trainer)
     callbacks += list(extra_callbacks)
     if initial_epoch >= args.epochs:
         print(f"{run_dir} finished {initial_epoch} epochs already (--epochs {args.epochs}); nothing to do.")
