@@ -459,8 +459,7 @@ class TransformationLoss(keras.losses.Loss):
         per_anchor = tf.reshape(per_anchor, [-1])
         if apart:
             # |R_true (p * s_pred) - R_true (p * s_true)|: a rotation keeps lengths.
-            per_anchor += tf.reduce_mean(
-                _safe_sqrt(tf.reduce_sum(tf.square(prior * (p["scale"] - t["scale"])[:, None, :]), axis=-1)), axis=-1)
+            per_anchor += add_distance(prior * p["scale"][:, None, :], prior * t["scale"][:, None, :])
         per_anchor *= self.rotation_weight
         if disentangled:
             per_anchor += _safe_sqrt(tf.reduce_sum(tf.square(p["translation"] - t["translation"]), axis=-1))
