@@ -16,6 +16,7 @@ from typing import Mapping
 
 import numpy as np
 
+from epose.core import geometry
 from epose.core.outputs import EVALUATION_SCORE_THRESHOLD, MAX_DETECTIONS, PREDICTION_OUTPUTS
 
 OUTPUT_NAMES = PREDICTION_OUTPUTS[:5]
@@ -118,7 +119,10 @@ class Detections:
         scores: (D,). labels: (D,) int64.
         axis_angle: (D, 3) rotations in radians.
         translations: (D, 3) dataset units, camera frame.
-        scalings: (D, 3) per-axis factors of the prior, or None.
+        scalings: (D, 3) per-axis factors of the prior, or None. Two negative factors are a half
+            turn of the box of their magnitudes: ``select_detections`` folds each such pair into
+            the rotation, so that the rotation is the object's (at most one factor stays negative,
+            a mirror).
     """
 
     boxes: np.ndarray
@@ -146,6 +150,9 @@ def select_detections(outputs: dict, image_scale, score_threshold=EVALUATION_SCO
                       max_detections=MAX_DETECTIONS) -> Detections:
     """Keeps detections with score > threshold (the original's rule), best first.
 
+    Pairs of negative scale factors are folded into the rotation (``geometry.fold_scale_signs``):
+    the posed points are those of the raw outputs.
+
     Args:
         outputs: from ``interpret_outputs``.
         image_scale: float. Resize factor of preprocessing (network-input
@@ -155,12 +162,28 @@ def select_detections(outputs: dict, image_scale, score_threshold=EVALUATION_SCO
     scores = outputs["scores"].astype(np.float64)
     keep = np.flatnonzero(scores > score_threshold)
     keep = keep[np.argsort(-scores[keep], kind="stable")][:max_detections]
+    axis_angle = outputs["rotations"][keep].astype(np.float64) * math.pi
     scalings = outputs[SCALINGS]
+    if scalings is not None:
+        axis_angle, scalings = _folded(axis_angle, scalings[keep].astype(np.float64))
     return Detections(
         boxes=outputs["boxes"][keep].astype(np.float64) / float(image_scale),
         scores=scores[keep],
         labels=outputs["labels"][keep],
-        axis_angle=outputs["rotations"][keep].astype(np.float64) * math.pi,
+        axis_angle=axis_angle,
         translations=outputs["translations"][keep].astype(np.float64),
-        scalings=None if scalings is None else scalings[keep].astype(np.float64),
+        scalings=scalings,
     )
+
+
+def _folded(axis_angle, scalings):
+    """(D, 3) axis-angle and (D, 3) factors with each pair of negative factors folded into the
+    rotation (``geometry.fold_scale_signs``): the same posed points, the object's own rotation."""
+    rows = np.flatnonzero(np.count_nonzero(scalings < 0, axis=-1) >= 2)
+    if rows.size == 0:
+        return axis_angle, scalings
+    axis_angle, scalings = axis_angle.copy(), scalings.copy()
+    rotation, scalings[rows] = geometry.fold_scale_signs(geometry.axis_angle_to_matrix(axis_angle[rows]),
+                                                         scalings[rows])
+    axis_angle[rows] = geometry.matrix_to_axis_angle(rotation)
+    return axis_angle, scalings

@@ -238,6 +238,38 @@ def transform_points(points, rotation, translation, scale=None):
     return p @ np.swapaxes(R, -1, -2) + t[..., None, :]
 
 
+def fold_scale_signs(rotation, scale):
+    """The transform ``R @ diag(s)`` written with as few negative factors as a rotation allows.
+
+    Negating two factors and the same two columns of ``R`` leaves ``R @ diag(s)`` as it was, and
+    negating two columns of a rotation is a half turn about the third axis: a box whose factors
+    have two negative ones is the box of their magnitudes, turned half a turn. Each such pair is
+    folded into the rotation. Of three negative factors, the one of the smallest magnitude stays
+    negative: one negative factor mirrors the object, which no rotation undoes. Positive factors
+    are never negated, so one negative factor is left as it is. Every point
+    ``R @ (s * p) + t`` stays where it was.
+
+    Args:
+        rotation: (..., 3, 3) rotation matrices.
+        scale: (..., 3) per-axis factors (zero counts as positive).
+    Returns:
+        (rotation (..., 3, 3), scale (..., 3)) float64, with ``R' @ diag(s') == R @ diag(s)``.
+    """
+    R = np.asarray(rotation, dtype=np.float64)
+    s = np.asarray(scale, dtype=np.float64)
+    if R.shape[-2:] != (3, 3) or s.shape[-1:] != (3,) or R.shape[:-2] != s.shape[:-1]:
+        raise ValueError(f"fold_scale_signs needs rotation (..., 3, 3) and scale (..., 3) of the same batch "
+                         f"shape, got {R.shape} and {s.shape}.")
+    negative = s < 0
+    count = np.count_nonzero(negative, axis=-1)
+    # Of three negative factors, the one that stays negative is that of the smallest magnitude.
+    smallest = np.argmin(np.abs(s), axis=-1)
+    stays = (count == 3)[..., None] & (np.arange(3) == smallest[..., None])
+    flip = negative & ((count >= 2)[..., None]) & ~stays
+    signs = np.where(flip, -1.0, 1.0)
+    return R * signs[..., None, :], s * signs
+
+
 def inverse_transform_points(points, rotation, translation):
     """``R^T @ (p - t)``: points given in the frame of ``(R, t)``'s target back in its source."""
     p = np.asarray(points, dtype=np.float64)

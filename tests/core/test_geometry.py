@@ -15,6 +15,7 @@ from epose.core.geometry import (
     box_corners,
     box_iou,
     cube_corners,
+    fold_scale_signs,
     matrix_to_axis_angle,
     object_diameter,
     project_points,
@@ -133,6 +134,35 @@ def test_transform_points_scales_then_rotates_then_translates():
     with pytest.raises(ValueError, match="transform_points needs"):
         transform_points(np.zeros((4, 2)), np.eye(3), np.zeros(3))
 
+
+
+@pytest.mark.parametrize("signs", [(1, 1, 1), (-1, 1, 1), (-1, -1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, -1)])
+def test_folding_the_scale_signs_keeps_every_posed_point_and_the_magnitudes(signs):
+    rng = np.random.default_rng(sum(signs) + 7)
+    R = axis_angle_to_matrix(rng.normal(size=(5, 3)))
+    scale = np.asarray(signs) * rng.uniform(0.2, 2.0, size=(5, 3))
+    points = rng.normal(size=(9, 3))
+    R2, scale2 = fold_scale_signs(R, scale)
+    np.testing.assert_allclose(transform_points(points, R2, np.zeros(3), scale2),
+                               transform_points(points, R, np.zeros(3), scale), atol=1e-12)
+    np.testing.assert_allclose(np.abs(scale2), np.abs(scale))
+    matrix_to_axis_angle(R2)  # still rotations (it checks them)
+    negative = np.count_nonzero(scale2 < 0, axis=-1)
+    # Pairs fold into a half turn; a single negative factor (a mirror) stays where it was.
+    assert negative.tolist() == [np.count_nonzero(np.asarray(signs) < 0) % 2] * 5
+    if negative[0] == 1 and sum(s < 0 for s in signs) == 1:
+        np.testing.assert_array_equal(R2, R)
+
+
+def test_folding_two_negative_factors_is_a_half_turn_and_of_three_the_smallest_stays_negative():
+    R, scale = fold_scale_signs(np.eye(3), [-1.0, -2.0, 3.0])
+    np.testing.assert_allclose(R, axis_angle_to_matrix([0.0, 0.0, math.pi]), atol=1e-12)
+    np.testing.assert_allclose(scale, [1.0, 2.0, 3.0])
+    R, scale = fold_scale_signs(np.eye(3), [-1.0, -0.5, -3.0])
+    np.testing.assert_allclose(scale, [1.0, -0.5, 3.0])
+    np.testing.assert_allclose(R, np.diag([-1.0, 1.0, -1.0]))  # a half turn about y
+    with pytest.raises(ValueError, match="fold_scale_signs needs"):
+        fold_scale_signs(np.eye(3)[None], [1.0, 1.0, 1.0])
 
 def test_projection_by_hand():
     # (1, -0.5, 10) m: u = 500 * 1 / 10 + 320 = 370, v = 400 * -0.5 / 10 + 240 = 220.

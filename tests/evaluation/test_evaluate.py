@@ -167,6 +167,50 @@ def test_select_detections_hand_computed():
     assert len(select_detections(outputs, 1.0, max_detections=1).scores) == 1
 
 
+
+def _scaled_outputs(rotations, scalings):
+    count = len(rotations)
+    return interpret_outputs([
+        np.tile(np.array(GT_BOX, np.float32), (1, count, 1)), np.full((1, count), 0.9, np.float32),
+        np.zeros((1, count), np.int64), np.asarray(rotations, np.float32)[None] / np.float32(math.pi),
+        np.tile(np.array(GT_T, np.float32), (1, count, 1)), np.asarray(scalings, np.float32)[None],
+    ])
+
+
+def test_select_detections_folds_pairs_of_negative_factors_into_the_rotation():
+    turn = [0.3, -0.2, 2.9]  # more than a half turn from none: (-1, -1, 1) turns it by another half turn
+    raw = [turn, turn, turn]
+    scalings = [[-0.5, -2.0, 1.0], [1.0, -1.0, 1.0], [0.5, 2.0, 1.0]]
+    kept = select_detections(_scaled_outputs(raw, scalings), image_scale=1.0)
+    np.testing.assert_allclose(kept.scalings, [[0.5, 2.0, 1.0], [1.0, -1.0, 1.0], [0.5, 2.0, 1.0]], rtol=1e-6)
+    half_turn_z = np.diag([-1.0, -1.0, 1.0])
+    R_raw = geometry.axis_angle_to_matrix(np.asarray(raw, np.float32).astype(np.float64))
+    np.testing.assert_allclose(geometry.axis_angle_to_matrix(kept.axis_angle[0]), R_raw[0] @ half_turn_z, atol=1e-6)
+    # Without a pair of negative factors the rotation is the output's, unconverted.
+    np.testing.assert_allclose(kept.axis_angle[1:], np.asarray(raw, np.float32)[1:].astype(np.float64), rtol=1e-6)
+    # The posed points are the outputs' in every case.
+    posed = geometry.transform_points(POINTS, geometry.axis_angle_to_matrix(kept.axis_angle), kept.translations,
+                                      kept.scalings)
+    np.testing.assert_allclose(posed, geometry.transform_points(POINTS, R_raw, kept.translations,
+                                                                np.asarray(scalings)), atol=1e-3)
+
+
+class ScaledDetector:
+    """The true pose as a half turn about z with the factors (-1, -1, 1): the same cube."""
+
+    inputs = [keras.Input((SIZE, SIZE, 3)), keras.Input((6,))]
+
+    def predict_on_batch(self, inputs):
+        outputs = _scaled_outputs([[0.0, 0.0, math.pi]], [[-1.0, -1.0, 1.0]])
+        return [outputs[name][None] for name in ("boxes", "scores", "labels", "rotations", "translations", "scalings")]
+
+
+def test_a_half_turn_with_two_negative_factors_is_scored_as_the_true_rotation():
+    overall = evaluate(ScaledDetector(), OneImageGenerator(), symmetric_classes=[])["overall"]
+    assert overall["num_matched"] == 1 and overall["ADD"] == 1.0
+    assert overall["mean_rotation_error"] == pytest.approx(0.0, abs=1e-3)
+    assert overall["mean_size_error_percent"] == pytest.approx(0.0, abs=1e-4)
+
 def test_generator_view_fallbacks_give_the_canonical_bounding_cube_and_the_diameter(detector):
     view = GeneratorView(OneImageGenerator(), detector, symmetric_classes=[])
     np.testing.assert_allclose(view.cubes[0], POINTS)  # the points' bounding box, canonical order
