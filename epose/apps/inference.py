@@ -10,7 +10,8 @@ predicted scale, class names and scores) and ``predictions.json``: per image,
 detections with ``class_id``, ``class_name``, ``score``, ``box`` [x1, y1, x2,
 y2] (original-image pixels, clipped to the image), ``rotation_matrix`` (3x3),
 ``axis_angle`` (radians), ``translation`` (mm, camera frame), and when predicted ``scale``
-(factors of the class prior, the size the run's scale subnet learned relative to) and ``size``
+(factors of the class prior, the size the run's scale subnet learned relative to; a pair of
+negative factors is folded into the rotation, so at most one is negative, a mirror) and ``size``
 (the prior's units, mm for Linemod: prior times the scale's magnitude, where the run or export
 records its priors), and per image the ``seconds`` of its prediction.
 
