@@ -87,9 +87,15 @@ def test_cli_smoke_json(flag_run, run_folder, images):
         np.testing.assert_allclose([d["box"] for d in dets], np.clip(ref["boxes"][0][keep] / scale, 0, [w, h, w, h]),
                                    rtol=1e-5, atol=1e-3)
         np.testing.assert_allclose([d["translation"] for d in dets], ref["translations"][0][keep], rtol=1e-5)
-        np.testing.assert_allclose([d["axis_angle"] for d in dets], ref["rotations"][0][keep] * np.pi,
-                                   rtol=1e-5, atol=1e-6)
-        np.testing.assert_allclose([d["scale"] for d in dets], ref["scalings"][0][keep], rtol=1e-5, atol=1e-6)
+        # Each pair of negative scale factors is folded into the rotation: the same posed box, at most
+        # one factor negative.
+        want_rotation, want_scale = geometry.fold_scale_signs(
+            geometry.axis_angle_to_matrix(ref["rotations"][0][keep] * np.pi), ref["scalings"][0][keep])
+        scales = np.array([d["scale"] for d in dets])
+        np.testing.assert_allclose(geometry.axis_angle_to_matrix(np.array([d["axis_angle"] for d in dets])),
+                                   want_rotation, atol=1e-5)
+        np.testing.assert_allclose(scales, want_scale, rtol=1e-5, atol=1e-6)
+        assert (np.count_nonzero(scales < 0, axis=-1) <= 1).all()
         for d in dets:
             assert d["class_name"] == ["duck", "can"][d["class_id"]]
             if d["class_id"] == 0:  # the predicted size in mm: the recorded prior times the scale's magnitude
