@@ -116,6 +116,11 @@ VARIANTS = {
     # if training from random weights with BatchNorm stays stable at it.
     "lr_2e-3": dict(flags=["--lr", "2e-3"], paper=None,
                     what="the recipe with a peak learning rate of 2e-3 instead of 1e-3"),
+    # Between neighbouring evaluations held-out ADD(-S) moves by up to 0.035 (docs/RESULTS.md): the
+    # weights of one step are noisy. The moving average of the trained weights is evaluated instead.
+    "ema": dict(flags=["--ema", "0.998"], paper=None,
+                what="the recipe, evaluated and saved with the moving average of its trained weights "
+                     "(momentum 0.998, about the last 500 steps)"),
     # At 256 px the far objects' depth is read from a span a few pixels wide (docs/RESULTS.md); 384 px
     # helped the depth at twice the step's cost. The network is fully convolutional: trained on 256 px
     # windows of the 512 px input it steps at the 256 px cost and is evaluated on the whole 512 px input.

@@ -70,6 +70,8 @@ CASES = [
      ["--num-loss-points: expected an integer >= 1, got 0"]),
     ("train: --warmup-steps without cosine", ["train.py", "--warmup-steps", "5", "linemod", "{data}"], "train.py",
      ["--warmup-steps applies to --lr-schedule cosine; add --lr-schedule cosine or drop it"]),
+    ("train: --ema 1", ["train.py", "--ema", "1", "linemod", "{data}"], "train.py",
+     ["--ema must be a momentum in [0, 1) (0: off), got 1", "e.g. --ema 0.998"]),
     ("train: --workers -1", ["train.py", "--workers", "-1", "linemod", "{data}"], "train.py",
      ["--workers must be >= 0, got -1"]),
     ("train: --score-threshold 2", ["train.py", "--score-threshold", "2", "linemod", "{data}"], "train.py",

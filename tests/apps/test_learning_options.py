@@ -281,3 +281,118 @@ def test_pose_weighting_option_reaches_the_compiled_transformation_loss(tmp_path
     assert model.loss["transformation"].pose_weighting == "instance"
     with pytest.raises(SystemExit):
         cli.parse_args(["--pose-weighting", "object", "linemod", str(tmp_path)])
+
+
+class _Recorder:
+    """Weights of a Keras model at each batch's and each epoch's end (a callback built on demand)."""
+
+    def __init__(self):
+        import keras
+
+        recorder = self
+        self.batches, self.epochs = [], []
+
+        class Callback(keras.callbacks.Callback):
+            def on_train_batch_end(self, batch, logs=None):
+                recorder.batches.append(self.model.get_weights())
+
+            def on_epoch_end(self, epoch, logs=None):
+                recorder.epochs.append(self.model.get_weights())
+
+        self.callback = Callback()
+
+
+def _ema_fit(extra_callbacks, epochs=3, initial_epoch=0, model=None):
+    import keras
+
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((32, 3)).astype(np.float32)
+    y = x @ np.array([[1.0], [-2.0], [3.0]], np.float32)
+    if model is None:
+        keras.utils.set_random_seed(0)
+        model = keras.Sequential([keras.Input((3,)), keras.layers.Dense(1)])
+        model.compile(keras.optimizers.Adam(0.05, use_ema=True, ema_momentum=0.8), "mse")
+    model.fit(x, y, batch_size=8, epochs=epochs, initial_epoch=initial_epoch, shuffle=False, verbose=0,
+              callbacks=list(extra_callbacks))
+    return model
+
+
+def _moving_average(trained, momentum=0.8):
+    """The optimizer's average after each step, from the trained weights after each step."""
+    average, averages = None, []
+    for weights in trained:
+        average = [w.copy() for w in weights] if average is None else \
+            [momentum * a + (1 - momentum) * w for a, w in zip(average, weights)]
+        averages.append(average)
+    return averages
+
+
+def test_averaged_weights_are_what_an_epochs_end_sees_and_what_the_run_keeps():
+    plain = _Recorder()
+    _ema_fit([plain.callback])  # 3 epochs of 4 steps, the model left alone
+    averages = _moving_average(plain.batches)
+    ema, seen = _Recorder(), _Recorder()
+    model = _ema_fit([ema.callback, callbacks.AveragedWeights(), seen.callback])
+    # Training goes on from the trained weights: every step is the plain run's.
+    for a, b in zip(ema.batches, plain.batches):
+        np.testing.assert_allclose(np.concatenate([w.ravel() for w in a]), np.concatenate([w.ravel() for w in b]),
+                                   rtol=1e-6, atol=1e-7)
+    # The callbacks after it (evaluation, checkpoints) see the average at each epoch's end ...
+    for epoch, weights in enumerate(seen.epochs):
+        for got, want in zip(weights, averages[4 * epoch + 3]):
+            np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+    assert not np.allclose(seen.epochs[-1][0], plain.batches[-1][0])  # the average is not the trained weights
+    # ... and the model keeps it after fit.
+    for got, want in zip(model.get_weights(), averages[-1]):
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+
+
+def test_averaged_weights_survive_an_early_stop_and_a_resume():
+    import keras
+
+    plain = _Recorder()
+    _ema_fit([plain.callback])
+    averages = _moving_average(plain.batches)
+
+    class StopAfterFirstEpoch(keras.callbacks.Callback):
+        def on_epoch_end(self, epoch, logs=None):
+            self.model.stop_training = True
+
+    # Stopped after epoch 1 of 3 (a budget, Ctrl-C): fit's own finalisation would leave the trained weights.
+    model = _ema_fit([callbacks.AveragedWeights(), StopAfterFirstEpoch()])
+    for got, want in zip(model.get_weights(), averages[3]):
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+    # Its state is a resume file's (the average in the model, the trained weights in the optimizer):
+    # the resumed epochs train on from the trained weights, step for step as the uninterrupted run.
+    resumed = _Recorder()
+    model = _ema_fit([callbacks.AveragedWeights(resumed=True), resumed.callback], epochs=3, initial_epoch=1,
+                     model=model)
+    for a, b in zip(resumed.batches, plain.batches[4:]):
+        np.testing.assert_allclose(np.concatenate([w.ravel() for w in a]), np.concatenate([w.ravel() for w in b]),
+                                   rtol=1e-5, atol=1e-6)
+    for got, want in zip(model.get_weights(), averages[-1]):
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+
+
+def test_ema_option_reaches_the_optimizer_and_comes_before_the_recalibration(tmp_path, capsys):
+    from epose.apps.training import network
+
+    args = cli.parse_args(["--ema", "0.998", "--lr-schedule", "cosine", "--epochs", "2", "--steps", "5",
+                           "--no-freeze-bn", "linemod", str(tmp_path)])
+    optimizer = network.optimizer_of(args)
+    assert optimizer.use_ema and optimizer.ema_momentum == pytest.approx(0.998)
+    args.lr_schedule = "plateau"
+    assert network.optimizer_of(args).use_ema
+    assert not network.optimizer_of(cli.parse_args(["linemod", str(tmp_path)])).use_ema  # the original's
+    with pytest.raises(SystemExit) as stop:
+        cli.parse_args(["--ema", "1", "linemod", str(tmp_path)])
+    assert stop.value.code == 2 and "--ema must be a momentum in [0, 1)" in capsys.readouterr().err
+
+    config = {"monitors": {"best": "ADD", "best_mode": "max", "plateau": "loss"}, "files": {"best": "best.h5"}}
+    args.evaluation = False
+    made = callbacks.create_callbacks(None, None, args, tmp_path, config, None, write_files=False,
+                                      train_generator=_Batches([]))
+    kinds = [type(callback) for callback in made]
+    assert kinds.index(callbacks.AveragedWeights) < kinds.index(callbacks.BatchNormRecalibration)
+    resumed = callbacks.create_callbacks(None, None, args, tmp_path, config, {"epoch": 1}, write_files=False)
+    assert next(c for c in resumed if isinstance(c, callbacks.AveragedWeights))._ema_weights_in_model

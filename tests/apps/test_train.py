@@ -296,5 +296,6 @@ def test_train_crop_trains_on_windows_and_keeps_the_run_at_the_image_size(datase
 
 def test_train_crop_must_be_a_window_of_the_input(dataset, capsys):
     message = _bad(BASE + ["--train-crop", "128", "linemod", dataset], capsys)
-    assert "--train-crop 128 must be smaller than the input (128 px" in message
+    assert "--train-crop 128 (the input is 128 px" in message and "must be smaller than the image size" in message
+    assert "Give a larger --image-size or drop --train-crop." in message
     assert "expected a positive multiple of 128" in _bad(BASE + ["--train-crop", "100", "linemod", dataset], capsys)

@@ -322,6 +322,42 @@ class Progress(keras.callbacks.Callback):
         self._break_line()
 
 
+class AveragedWeights(keras.callbacks.SwapEMAWeights):
+    """Between epochs the model holds the moving average of its trained weights (``--ema``).
+
+    The optimizer (``use_ema``) updates an exponential moving average of every
+    trainable variable in each step. At the end of an epoch the average and
+    the trained weights change places, so that the BatchNorm recalibration,
+    the evaluation, the best checkpoint and the resume checkpoint all see the
+    average (a resume file then holds the average in the model and the trained
+    weights in the optimizer's slots); at the beginning of the next epoch they
+    change back, and training goes on from the trained weights. When ``fit``
+    ends, the model keeps the average, also when it stops before its last
+    epoch (a budget, Ctrl-C), where ``fit``'s own finalisation would put the
+    trained weights back.
+
+    Must come before the BatchNorm recalibration in the callback list.
+
+    Args:
+        resumed: True when the run continues from a resume checkpoint of an
+            ``--ema`` run (saved with the average in the model).
+    """
+
+    def __init__(self, resumed=False):
+        super().__init__(swap_on_epoch=True)
+        self._ema_weights_in_model = bool(resumed)
+        self._averaged = None
+
+    def on_epoch_end(self, epoch, logs=None):
+        super().on_epoch_end(epoch, logs)
+        self._averaged = [(variable, variable.numpy()) for variable in self.model.trainable_variables]
+
+    def on_train_end(self, logs=None):
+        if self._averaged is not None:
+            for variable, value in self._averaged:
+                variable.assign(value)
+
+
 class BatchNormRecalibration(keras.callbacks.Callback):
     """Re-estimates the moving statistics of trained BatchNormalization layers before each evaluation.
 
@@ -641,7 +677,8 @@ def create_callbacks(model, validation_generator, args, run_dir, config, state, 
                      train_generator=None, write_config=False, trainer=None) -> list:
     """The training callbacks, in the order they must run at the end of an epoch.
 
-    NaN guard -> progress (adds images_per_second to the logs) -> TensorBoard
+    NaN guard -> progress (adds images_per_second to the logs) -> with ``--ema``
+    the weights' moving average into the model -> TensorBoard
     (losses, learning rate, images/s in ``logs/train``) -> BatchNorm
     recalibration (trained BatchNorm only; with a ``trainer`` other than
     ``model``, ``--train-crop``: the fitted model's weights are copied to
@@ -658,6 +695,8 @@ def create_callbacks(model, validation_generator, args, run_dir, config, state, 
     tensorboard_dir = _tensorboard_dir(args, run_dir, write_files)
     progress = Progress(args.epochs, args.steps, args.batch_size, every=args.log_every, evaluated=args.evaluation)
     callbacks = [NaNGuard(), progress]
+    if args.ema:
+        callbacks.append(AveragedWeights(resumed=state is not None))
     # Before the evaluation, so that its metrics are written once, to logs/evaluation.
     if tensorboard_dir:
         callbacks.append(keras.callbacks.TensorBoard(log_dir=tensorboard_dir, histogram_freq=0, write_graph=False))

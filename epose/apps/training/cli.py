@@ -26,6 +26,7 @@ from epose.core.config import (DEFAULT_LOSS_WEIGHTS, DEPTH_FORMS, IMAGENET_NOTOP
                                POSE_LOSSES, POSE_WEIGHTINGS, ROTATION_PARAMETERS, SCALE_LOSSES)
 from epose.core.outputs import INFERENCE_SCORE_THRESHOLD
 from epose.core.preprocessing import input_size_for_phi
+from generators.crop import check_train_crop
 from generators.registry import (DATASET_USAGE, DATASETS, DatasetError, add_dataset_subcommands, check_dataset_path,
                                  dataset_entry)
 
@@ -183,6 +184,10 @@ def _run_options(parser):
     parser.add_argument("--transformation-weight", type=positive_float, default=ORIGINAL_TRANSFORMATION_WEIGHT,
                         help=f"weight of the transformation (pose) loss (default {ORIGINAL_TRANSFORMATION_WEIGHT:g}, "
                              "the original's; classification and box losses weigh 1)")
+    parser.add_argument("--ema", type=float, default=0.0, metavar="MOMENTUM",
+                        help="evaluate, checkpoint and keep an exponential moving average of the trained weights, "
+                             "updated every step with this momentum (e.g. 0.998: about the last 500 steps); "
+                             "training itself goes on from the trained weights (default 0: off, the original's)")
     parser.add_argument("--run-eagerly", action="store_true", help="no tf.function (debugging; slow per step)")
     parser.add_argument("--log-every", type=positive_int, default=None, metavar="N",
                         help="steps between progress lines when the output is not a terminal (a log file, a "
@@ -241,10 +246,13 @@ def validate_args(args) -> None:
         args.loss_points = entry.default_loss_points(args)
     if args.train_crop is not None:
         size = args.image_size or input_size_for_phi(args.phi)
-        if args.train_crop >= size:
-            raise BadInput(f"--train-crop {args.train_crop} must be smaller than the input ({size} px, "
-                           "--image-size or the phi's): it is a window of that input; give a larger --image-size "
-                           "or drop --train-crop")
+        try:
+            check_train_crop(args.train_crop, size)
+        except ValueError as error:
+            raise BadInput(f"--train-crop {args.train_crop} (the input is {size} px, --image-size or the phi's): "
+                           f"{error} Give a larger --image-size or drop --train-crop.") from error
+    if not 0.0 <= args.ema < 1.0:
+        raise BadInput(f"--ema must be a momentum in [0, 1) (0: off), got {args.ema:g}; e.g. --ema 0.998")
     if args.warmup_steps < 0:
         raise BadInput(f"--warmup-steps must be >= 0, got {args.warmup_steps}")
     if args.warmup_steps and args.lr_schedule != "cosine":

@@ -78,12 +78,20 @@ def freeze_backbone(model) -> int:
 
 
 def optimizer_of(args):
-    """The original's Adam (clipnorm 0.001) at ``--lr``, or with ``--lr-schedule cosine`` a warm-up + cosine rate."""
-    if args.lr_schedule == "plateau":
+    """The original's Adam (clipnorm 0.001) at ``--lr``, or with ``--lr-schedule cosine`` a warm-up + cosine rate.
+
+    With ``--ema M`` the optimizer also keeps an exponential moving average of the trained weights
+    (momentum M, updated in every step); ``callbacks.AveragedWeights`` puts it into the model
+    between epochs.
+    """
+    if args.lr_schedule == "plateau" and not args.ema:
         return original_optimizer(args.lr)
-    total = args.epochs * args.steps
-    schedule = WarmupCosine(args.lr, total, warmup_steps=min(args.warmup_steps, total))
-    return keras.optimizers.Adam(learning_rate=schedule, clipnorm=ORIGINAL_CLIPNORM)
+    rate = args.lr
+    if args.lr_schedule == "cosine":
+        total = args.epochs * args.steps
+        rate = WarmupCosine(args.lr, total, warmup_steps=min(args.warmup_steps, total))
+    average = dict(use_ema=True, ema_momentum=args.ema) if args.ema else {}
+    return keras.optimizers.Adam(learning_rate=rate, clipnorm=ORIGINAL_CLIPNORM, **average)
 
 
 def trace_training_step(model, batch) -> None:
