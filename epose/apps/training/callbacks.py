@@ -349,6 +349,10 @@ class AveragedWeights(keras.callbacks.SwapEMAWeights):
         self._averaged = None
 
     def on_epoch_end(self, epoch, logs=None):
+        if self._averaged is None:
+            print(f"The evaluation and the checkpoints take the moving average of the trained weights (--ema "
+                  f"{float(self.model.optimizer.ema_momentum):g}); training goes on from the trained weights.",
+                  flush=True)
         super().on_epoch_end(epoch, logs)
         self._averaged = [(variable, variable.numpy()) for variable in self.model.trainable_variables]
 
