@@ -198,6 +198,8 @@ def test_bad_inputs_exit_2_with_a_message(dataset, tmp_path, capsys):
     assert "--scale-subnet" in err
     assert "not a run folder" in _bad(["--resume", str(tmp_path)], capsys)
     assert "choose a dataset" in _bad(BASE, capsys)
+    err = _bad(BASE + out + ["--ema", "0.99", "--mixed-precision", "fp16", "linemod", dataset], capsys)
+    assert "--ema 0.99 does not combine with float16" in err and "--mixed-precision bf16" in err
     assert not any(tmp_path.iterdir())  # nothing written
 
     # An incompatible weights file (a stem convolution of another shape): caught after the build.

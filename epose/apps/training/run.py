@@ -39,7 +39,8 @@ from epose.apps.training import network
 from epose.apps.training.callbacks import (InterruptBetweenSteps, NaNLossError, Progress, copy_weights, create_callbacks,
                                           monitors)
 from epose.apps.training.cli import ORIGINAL_STEPS, parse_args
-from epose.apps.training.distribute import create_strategy, is_chief, set_precision, sharded_batches
+from epose.apps.training.distribute import (create_strategy, is_chief, precision_policy, set_precision,
+                                            sharded_batches)
 from epose.apps.training.recipe import warmup_steps
 from epose.apps.training.resume import locked_run_folder, restore_checkpoint
 from epose.core.cli import EXIT_BAD_INPUT, EXIT_OK, Interrupted
@@ -263,6 +264,10 @@ def _train(args, run_dir, state, extra_callbacks) -> TrainResult:
     if args.batch_size % replicas:
         raise BadInput(f"--batch-size {args.batch_size} must be a multiple of the {replicas} replicas of "
                        f"--strategy {args.strategy} (it is the global batch)")
+    if args.ema and precision_policy(args.mixed_precision) == "mixed_float16":
+        # Under float16 Keras wraps the optimizer in a loss-scale optimizer, which hides the average's slots.
+        raise BadInput(f"--ema {args.ema:g} does not combine with float16, which --mixed-precision chose here: "
+                       "train in float32, give --mixed-precision bf16, or drop --ema")
     policy = set_precision(args.mixed_precision)
 
     synthetic = registry.dataset_entry(args.dataset_type).dataset_path(args) is None
