@@ -61,9 +61,12 @@ __all__ = [
 ]
 
 
-def original_optimizer(learning_rate=ORIGINAL_LEARNING_RATE):
-    """Adam with the original's gradient clipping (``clipnorm`` 0.001)."""
-    return keras.optimizers.Adam(learning_rate=learning_rate, clipnorm=ORIGINAL_CLIPNORM)
+def original_optimizer(learning_rate=ORIGINAL_LEARNING_RATE, **options):
+    """Adam with the original's gradient clipping (``clipnorm`` 0.001).
+
+    ``learning_rate`` is a float or a schedule; ``options`` go to ``keras.optimizers.Adam`` (e.g. ``use_ema``).
+    """
+    return keras.optimizers.Adam(learning_rate=learning_rate, clipnorm=ORIGINAL_CLIPNORM, **options)
 
 
 def _heads(cfg: ModelConfig):

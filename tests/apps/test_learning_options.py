@@ -327,6 +327,13 @@ def _moving_average(trained, momentum=0.8):
     return averages
 
 
+def _assert_weights_close(got, want, rtol=1e-5, atol=1e-6):
+    """Two lists of weight arrays, equal to within the tolerances."""
+    assert len(got) == len(want)
+    for a, b in zip(got, want):
+        np.testing.assert_allclose(a, b, rtol=rtol, atol=atol)
+
+
 def test_averaged_weights_are_what_an_epochs_end_sees_and_what_the_run_keeps():
     plain = _Recorder()
     _ema_fit([plain.callback])  # 3 epochs of 4 steps, the model left alone
@@ -335,16 +342,13 @@ def test_averaged_weights_are_what_an_epochs_end_sees_and_what_the_run_keeps():
     model = _ema_fit([ema.callback, callbacks.AveragedWeights(), seen.callback])
     # Training goes on from the trained weights: every step is the plain run's.
     for a, b in zip(ema.batches, plain.batches):
-        np.testing.assert_allclose(np.concatenate([w.ravel() for w in a]), np.concatenate([w.ravel() for w in b]),
-                                   rtol=1e-6, atol=1e-7)
+        _assert_weights_close(a, b, rtol=1e-6, atol=1e-7)
     # The callbacks after it (evaluation, checkpoints) see the average at each epoch's end ...
     for epoch, weights in enumerate(seen.epochs):
-        for got, want in zip(weights, averages[4 * epoch + 3]):
-            np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+        _assert_weights_close(weights, averages[4 * epoch + 3])
     assert not np.allclose(seen.epochs[-1][0], plain.batches[-1][0])  # the average is not the trained weights
     # ... and the model keeps it after fit.
-    for got, want in zip(model.get_weights(), averages[-1]):
-        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+    _assert_weights_close(model.get_weights(), averages[-1])
 
 
 def test_averaged_weights_survive_an_early_stop_and_a_resume():
@@ -360,18 +364,15 @@ def test_averaged_weights_survive_an_early_stop_and_a_resume():
 
     # Stopped after epoch 1 of 3 (a budget, Ctrl-C): fit's own finalisation would leave the trained weights.
     model = _ema_fit([callbacks.AveragedWeights(), StopAfterFirstEpoch()])
-    for got, want in zip(model.get_weights(), averages[3]):
-        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+    _assert_weights_close(model.get_weights(), averages[3])
     # Its state is a resume file's (the average in the model, the trained weights in the optimizer):
     # the resumed epochs train on from the trained weights, step for step as the uninterrupted run.
     resumed = _Recorder()
     model = _ema_fit([callbacks.AveragedWeights(resumed=True), resumed.callback], epochs=3, initial_epoch=1,
                      model=model)
     for a, b in zip(resumed.batches, plain.batches[4:]):
-        np.testing.assert_allclose(np.concatenate([w.ravel() for w in a]), np.concatenate([w.ravel() for w in b]),
-                                   rtol=1e-5, atol=1e-6)
-    for got, want in zip(model.get_weights(), averages[-1]):
-        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+        _assert_weights_close(a, b)
+    _assert_weights_close(model.get_weights(), averages[-1])
 
 
 def test_ema_option_reaches_the_optimizer_and_comes_before_the_recalibration(tmp_path, capsys):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import keras
 
-from efficientpose.model import ORIGINAL_CLIPNORM, build_efficientpose, original_optimizer
+from efficientpose.model import build_efficientpose, original_optimizer
 from efficientpose.schedules import WarmupCosine
 from efficientpose.weights import WeightsMismatchError, load_weights
 from epose.apps.runs import BadInput
@@ -84,14 +84,12 @@ def optimizer_of(args):
     (momentum M, updated in every step); ``callbacks.AveragedWeights`` puts it into the model
     between epochs.
     """
-    if args.lr_schedule == "plateau" and not args.ema:
-        return original_optimizer(args.lr)
     rate = args.lr
     if args.lr_schedule == "cosine":
         total = args.epochs * args.steps
         rate = WarmupCosine(args.lr, total, warmup_steps=min(args.warmup_steps, total))
     average = dict(use_ema=True, ema_momentum=args.ema) if args.ema else {}
-    return keras.optimizers.Adam(learning_rate=rate, clipnorm=ORIGINAL_CLIPNORM, **average)
+    return original_optimizer(rate, **average)
 
 
 def trace_training_step(model, batch) -> None:
