@@ -34,8 +34,13 @@ in numpy for TFLite and for the detector. Weights are random unless
 ``--weights`` gives a trained phi-0 file (then random scores leave no
 detection above 0.5 and postprocessing measures its fixed cost only).
 
+``--profile`` adds, for each OpenVINO row, where its network's time goes:
+OpenVINO's per-node counters over ``--runs`` further calls of the same IR
+(compiled again with the counters on), summed by node type and kernel, and by
+the precision each kernel computes in.
+
     python benchmark.py runtime [--runs 15] [--runtimes keras,onnxruntime,tflite,openvino-f32,openvino-int8]
-        [--int8-ignore REGEX] [--json runtime.json]
+        [--int8-ignore REGEX] [--profile] [--json runtime.json]
 """
 
 from __future__ import annotations
@@ -43,6 +48,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import tempfile
 
 import numpy as np
@@ -120,6 +126,81 @@ def _detector_export(detector, runtime, folder):
     return lambda image, camera: runner(image=image)
 
 
+def openvino_path(folder, precision):
+    """Where ``pipeline`` writes the OpenVINO IR of ``precision`` ("f32", "bf16", "int8") in ``folder``."""
+    return os.path.join(folder, f"model_{precision}.xml")
+
+
+def kernel_precision(exec_type):
+    """The precision an OpenVINO CPU kernel computes in, from its exec type: "brgconv_avx512_1x1_bf16" -> "bf16",
+    "jit_avx512_I8" -> "i8", "ref_f32" -> "f32"; "" when the name carries none."""
+    tail = str(exec_type).rsplit("_", 1)[-1].lower()
+    return tail if re.fullmatch(r"[a-z]+[0-9]+", tail) else ""
+
+
+def summarize_profile(calls):
+    """OpenVINO's per-node counters of several calls, summed by node type and kernel.
+
+    Args:
+        calls: one entry per call, each an iterable of (node type, exec type, seconds) per node.
+    Returns:
+        {"total_ms": the median over the calls of all counters summed,
+         "by_precision": {kernel precision: median over the calls of its nodes' sum, ms},
+         "ops": [{"node_type", "exec_type", "precision", "ms", "share"}, ...] by descending ms}:
+        an op's ms is the median over the calls of its nodes' sum, its share that over total_ms.
+        Medians of the parts need not add up to the median of the whole.
+    Raises:
+        ValueError: no call.
+    """
+    calls = [list(call) for call in calls]
+    if not calls:
+        raise ValueError("summarize_profile needs the counters of at least one call")
+    keys = sorted({(str(node), str(kernel)) for call in calls for node, kernel, _ in call})
+    column = {key: k for k, key in enumerate(keys)}
+    per_call = np.zeros((len(calls), len(keys)))
+    for c, call in enumerate(calls):
+        for node, kernel, seconds in call:
+            per_call[c, column[(str(node), str(kernel))]] += float(seconds) * 1e3
+    total = float(np.median(per_call.sum(axis=1)))
+    ops = [{"node_type": node, "exec_type": kernel, "precision": kernel_precision(kernel),
+            "ms": round(float(ms), 3), "share": round(float(ms) / total, 4) if total > 0 else 0.0}
+           for (node, kernel), ms in zip(keys, np.median(per_call, axis=0))]
+    by_precision = {}
+    for precision in sorted({kernel_precision(kernel) for _, kernel in keys}):
+        columns = [column[key] for key in keys if kernel_precision(key[1]) == precision]
+        by_precision[precision] = round(float(np.median(per_call[:, columns].sum(axis=1))), 3)
+    return {"total_ms": round(total, 3), "by_precision": by_precision,
+            "ops": sorted(ops, key=lambda op: (-op["ms"], op["node_type"], op["exec_type"]))}
+
+
+def openvino_profile(path, precision, image, camera, runs, warmup):
+    """``summarize_profile`` of ``runs`` calls (after ``warmup`` untimed ones) of the OpenVINO IR at ``path``,
+    compiled for ``precision`` with its counters on; inputs image (1, S, S, 3) and camera (1, 6)."""
+    from epose.apps.export_openvino import compile_model
+
+    request = compile_model(path, precision, profile=True).create_infer_request()
+    inputs = {"image": image, "camera": camera}
+    for _ in range(warmup):
+        request.infer(inputs)
+    calls = []
+    for _ in range(runs):
+        request.infer(inputs)
+        calls.append([(info.node_type, info.exec_type, info.real_time.total_seconds())
+                      for info in request.profiling_info])
+    return summarize_profile(calls)
+
+
+def profile_lines(variant, runtime, summary, top=8):
+    """Printable lines of one ``summarize_profile``: the total, the precisions, the ``top`` node types."""
+    precisions = ", ".join(f"{p or 'unnamed'} {ms:.1f} ms" for p, ms in
+                           sorted(summary["by_precision"].items(), key=lambda item: -item[1]))
+    lines = [f"Profile {variant} / {runtime}: {summary['total_ms']:.1f} ms in OpenVINO's counters; by kernel "
+             f"precision: {precisions}"]
+    lines += [f"  {op['node_type']} ({op['exec_type']}): {op['ms']:.2f} ms, {100 * op['share']:.1f} %"
+              for op in summary["ops"][:top]]
+    return lines
+
+
 def pipeline(variant, runtime, folder, weights=None, calibration_images=CALIBRATION_IMAGES, int8_ignore=()):
     """(preprocess(rgb) -> (image, camera, scale), network, postprocess) callables.
 
@@ -154,7 +235,7 @@ def pipeline(variant, runtime, folder, weights=None, calibration_images=CALIBRAT
         calibration = None
         if precision == "int8":
             calibration = [preprocess(_image(seed))[:2] for seed in range(1, calibration_images + 1)]
-        path = export_model(model, "openvino", os.path.join(folder, f"model_{precision}.xml"), precision=precision,
+        path = export_model(model, "openvino", openvino_path(folder, precision), precision=precision,
                             calibration=calibration, batch_size=1,
                             int8_ignore=int8_ignore if precision == "int8" else ())
         return ExportedModel(path).predict
@@ -215,13 +296,14 @@ def measure(preprocess, network, postprocess, runs, warmup, rgb, baseline):
 
 
 def run(runs=15, warmup=5, runtimes=RUNTIMES, variants=tuple(VARIANTS), weights=None,
-        calibration_images=CALIBRATION_IMAGES, int8_ignore=()):
-    """Measures every variant in every runtime.
+        calibration_images=CALIBRATION_IMAGES, int8_ignore=(), profile=False):
+    """Measures every variant in every runtime; with ``profile``, each OpenVINO row's network by node type.
 
     Returns:
         {"baseline": stats, "baseline (end of run)": stats,
          (variant, runtime, stage): (stats, paired baseline stats),
-         "skipped": [(variant, runtime, reason)]}; seconds.
+         "skipped": [(variant, runtime, reason)],
+         "profiles": [(variant, runtime, summarize_profile's dict)]}; seconds (the profiles in ms).
     """
     import keras
     import tensorflow as tf
@@ -234,7 +316,7 @@ def run(runs=15, warmup=5, runtimes=RUNTIMES, variants=tuple(VARIANTS), weights=
     call = tf.function(lambda x: b0(x, training=False))
     x = np.random.default_rng(0).standard_normal((1, 512, 512, 3)).astype(np.float32)
     results["baseline"] = time_calls(lambda: call(x).numpy(), runs, warmup)
-    results["skipped"] = []
+    results["skipped"], results["profiles"] = [], []
     with tempfile.TemporaryDirectory(prefix="epose_bench_") as folder:
         for variant in variants:
             for runtime in runtimes:
@@ -248,6 +330,11 @@ def run(runs=15, warmup=5, runtimes=RUNTIMES, variants=tuple(VARIANTS), weights=
                 stages = measure(*parts, runs, warmup, rgb, lambda: call(x).numpy())
                 for stage, stats in stages.items():
                     results[(variant, runtime, stage)] = stats
+                if profile and runtime in OPENVINO_RUNTIMES:
+                    image, camera, _ = parts[0](rgb)
+                    precision = runtime.split("-")[1]
+                    results["profiles"].append((variant, runtime, openvino_profile(
+                        openvino_path(folder, precision), precision, image, camera, runs, warmup)))
     # The baseline again at the end: a drift between the two shows a noisy machine.
     results["baseline (end of run)"] = time_calls(lambda: call(x).numpy(), runs, warmup)
     return results
@@ -265,6 +352,8 @@ def main(argv=None):
                         help=f"openvino-int8: random images to calibrate on (default {CALIBRATION_IMAGES})")
     parser.add_argument("--int8-ignore", action="append", default=[], metavar="REGEX",
                         help="openvino-int8: OpenVINO node names left in float (repeatable), as the export's option")
+    parser.add_argument("--profile", action="store_true",
+                        help="OpenVINO rows: also where the network's time goes, by node type (OpenVINO's counters)")
     parser.add_argument("--json", default="runtime.json", help="results file (default runtime.json)")
     args = parser.parse_args(argv)
     from benchmarks.timing import format_row
@@ -284,7 +373,7 @@ def main(argv=None):
         if unknown:
             parser.error(f"unknown variants {unknown}; choose from {list(VARIANTS)} (or their first words)")
     results = run(args.runs, args.warmup, runtimes, variants, args.weights, args.calibration_images,
-                  args.int8_ignore)
+                  args.int8_ignore, args.profile)
     baseline = results["baseline"]
     print(format_row("keras.applications.EfficientNetB0 512 (baseline)", baseline))
     print("Each row's ratio is to the B0 baseline timed alternately with it (paired, same load):")
@@ -293,6 +382,8 @@ def main(argv=None):
     print(format_row("EfficientNetB0 baseline again, end of run", results["baseline (end of run)"], baseline))
     for variant, runtime, reason in results["skipped"]:
         print(f"skipped {variant} / {runtime}: {reason}")
+    for variant, runtime, summary in results["profiles"]:
+        print("\n".join(profile_lines(variant, runtime, summary)))
     print("\n".join(goal_lines(results)))
     from epose.core.files import write_atomically
 
@@ -313,6 +404,8 @@ def to_json(results, args=None) -> dict:
     return {"baseline_b0_512_ms": ms(results["baseline"]),
             "baseline_b0_512_end_of_run_ms": ms(results["baseline (end of run)"]),
             "rows": rows, "skipped": [list(entry) for entry in results["skipped"]],
+            "profiles": [{"variant": variant, "runtime": runtime, **summary}
+                         for variant, runtime, summary in results.get("profiles", [])],
             "goals": goal_lines(results), "cpus": os.cpu_count(),
             "options": None if args is None else {k: v for k, v in vars(args).items() if k != "json"}}
 

@@ -74,20 +74,23 @@ def check_precision(precision, capabilities=None):
         )
 
 
-def compile_config(precision="f32", num_threads=None):
-    """The CPU plugin properties for ``precision``: latency hint, inference precision, threads."""
+def compile_config(precision="f32", num_threads=None, profile=False):
+    """The CPU plugin properties for ``precision``: latency hint, inference precision, threads, and with
+    ``profile`` the per-node counters (``InferRequest.profiling_info``; they cost a little time per call)."""
     config = {"PERFORMANCE_HINT": "LATENCY", "INFERENCE_PRECISION_HINT": INFERENCE_PRECISION[precision]}
     if num_threads:
         config["INFERENCE_NUM_THREADS"] = int(num_threads)
+    if profile:
+        config["PERF_COUNT"] = True
     return config
 
 
-def compile_model(model, precision="f32", num_threads=None):
-    """An OpenVINO CompiledModel of ``model`` (an ov.Model or an ``.xml`` path) on the CPU."""
+def compile_model(model, precision="f32", num_threads=None, profile=False):
+    """An OpenVINO CompiledModel of ``model`` (an ov.Model or an ``.xml`` path) on the CPU (``compile_config``)."""
     core = openvino_module().Core()
     if not hasattr(model, "get_ops"):
         model = core.read_model(os.fspath(model))
-    return core.compile_model(model, DEVICE, compile_config(precision, num_threads))
+    return core.compile_model(model, DEVICE, compile_config(precision, num_threads, profile))
 
 
 def convert(serve, signature, form=DEFAULT_GRAPH_FORM, write_savedmodel=None, onnx_proto=None, scratch=None):

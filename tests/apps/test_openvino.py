@@ -163,6 +163,21 @@ def test_f32_parity_metadata_and_dynamic_batch(model, inputs, f32_export):
     assert "f16" not in types
 
 
+def test_profile_counts_the_network_by_node_type(inputs, f32_export):
+    from benchmarks.bench_runtime import openvino_profile
+
+    assert export_openvino.compile_config("f32", profile=True)["PERF_COUNT"] is True
+    assert "PERF_COUNT" not in export_openvino.compile_config("f32")
+    summary = openvino_profile(f32_export, "f32", inputs[0][:1], inputs[1][:1], runs=3, warmup=1)
+    kinds = {op["node_type"] for op in summary["ops"]}
+    assert {"Convolution", "GroupConvolution"} <= kinds  # the separable convolutions of backbone, BiFPN, heads
+    assert summary["total_ms"] > 0 and all(op["ms"] >= 0 for op in summary["ops"])
+    assert summary["ops"] == sorted(summary["ops"], key=lambda op: -op["ms"])
+    # Asked for f32: no convolution kernel runs in bf16, even on a CPU that has it.
+    assert not any(op["precision"] == "bf16" for op in summary["ops"] if "Convolution" in op["node_type"])
+    assert sum(op["share"] for op in summary["ops"]) == pytest.approx(1.0, abs=0.2)
+
+
 @pytest.mark.slow
 def test_inference_cli_on_the_ir(f32_export, tmp_path):
     check_inference_on(f32_export, tmp_path)
