@@ -10,6 +10,7 @@ size in ``__init__`` (a deterministic function of their config).
 from __future__ import annotations
 
 import keras
+import numpy as np
 import tensorflow as tf
 from keras import ops
 
@@ -112,18 +113,28 @@ class RegressBoxes(_AnchorLayer):
     Output: boxes (B, A, 4) as (x1, y1, x2, y2), network-input pixels.
     """
 
+    # The box as four columns at once: x1, y1, x2, y2 = centre + size * (-1/2, -1/2, 1/2, 1/2), each
+    # column reading its delta by index. Per element the arithmetic of cx = tx * wa + cxa,
+    # w = exp(tw) * wa and x1 = cx - w / 2; computed on the (B, A, 4) tensor, without per-column
+    # slices and a stack over every anchor (a slow reference kernel in OpenVINO's CPU plugin).
+    _CENTRE_DELTAS = (1, 0, 1, 0)  # tx, ty, tx, ty of (ty, tx, th, tw)
+    _SIZE_DELTAS = (3, 2, 3, 2)  # tw, th, tw, th
+    _HALF = (-0.5, -0.5, 0.5, 0.5)
+
+    def __init__(self, image_size, anchor_params=None, **kwargs):
+        super().__init__(image_size, anchor_params, **kwargs)
+        anchors = self._anchors.astype(np.float32)
+        sizes = anchors[..., 2:] - anchors[..., :2]
+        centres = (anchors[..., :2] + anchors[..., 2:]) / np.float32(2.0)
+        self._sizes = np.concatenate([sizes, sizes], axis=-1)  # (1, A, 4): wa, ha, wa, ha
+        self._centres = np.concatenate([centres, centres], axis=-1)  # cxa, cya, cxa, cya
+
     def call(self, deltas):
-        anchors = ops.convert_to_tensor(self._anchors, dtype=deltas.dtype)
-        wa = anchors[..., 2] - anchors[..., 0]
-        ha = anchors[..., 3] - anchors[..., 1]
-        cxa = (anchors[..., 0] + anchors[..., 2]) / 2.0
-        cya = (anchors[..., 1] + anchors[..., 3]) / 2.0
-        ty, tx, th, tw = deltas[..., 0], deltas[..., 1], deltas[..., 2], deltas[..., 3]
-        w = ops.exp(tw) * wa
-        h = ops.exp(th) * ha
-        cy = ty * ha + cya
-        cx = tx * wa + cxa
-        return ops.stack([cx - w / 2.0, cy - h / 2.0, cx + w / 2.0, cy + h / 2.0], axis=-1)
+        sizes = ops.convert_to_tensor(self._sizes, dtype=deltas.dtype)
+        centres = ops.convert_to_tensor(self._centres, dtype=deltas.dtype)
+        centre = ops.take(deltas, self._CENTRE_DELTAS, axis=-1) * sizes + centres
+        size = ops.exp(ops.take(deltas, self._SIZE_DELTAS, axis=-1)) * sizes
+        return centre + size * ops.convert_to_tensor(self._HALF, dtype=deltas.dtype)
 
 
 @keras.saving.register_keras_serializable(package=_PACKAGE)
@@ -160,12 +171,19 @@ class RegressTranslation(_AnchorLayer):
     Output: (B, A, 3) = (x, y, tz), x and y in network-input pixels.
     """
 
+    def __init__(self, image_size, anchor_params=None, **kwargs):
+        super().__init__(image_size, anchor_params, **kwargs)
+        anchors = self._translation_anchors.astype(np.float32)
+        # (x, y, tz) = (ax, ay, 0) + (dx, dy, tz) * (stride, stride, 1): all three columns in one
+        # product and sum, exactly x = ax + dx * stride, y alike, tz unchanged, with no stack
+        # over every anchor (see RegressBoxes).
+        self._offsets = np.concatenate([anchors[..., :2], np.zeros_like(anchors[..., 2:])], axis=-1)
+        self._factors = np.concatenate([anchors[..., 2:], anchors[..., 2:], np.ones_like(anchors[..., 2:])], axis=-1)
+
     def call(self, raw):
-        anchors = ops.convert_to_tensor(self._translation_anchors, dtype=raw.dtype)
-        stride = anchors[..., 2]
-        x = anchors[..., 0] + raw[..., 0] * stride
-        y = anchors[..., 1] + raw[..., 1] * stride
-        return ops.stack([x, y, raw[..., 2]], axis=-1)
+        offsets = ops.convert_to_tensor(self._offsets, dtype=raw.dtype)
+        factors = ops.convert_to_tensor(self._factors, dtype=raw.dtype)
+        return offsets + raw * factors
 
 
 @keras.saving.register_keras_serializable(package=_PACKAGE)
@@ -257,13 +275,21 @@ class CalculateTxTy(keras.layers.Layer):
     Output: (B, A, 3) translation in dataset units (mm for Linemod), camera frame.
     """
 
+    # Columns x and y of the (B, A, 3) tensor take the camera's x / y values, column tz the neutral
+    # ones: the three columns are computed at once, each by its own formula's arithmetic, without a
+    # stack over every anchor (see RegressBoxes).
+    _XY = (True, True, False)
+
     def call(self, inputs):
         xy_tz, camera = inputs
-        fx, fy, cx, cy, tz_scale, image_scale = (camera[:, i : i + 1] for i in range(6))
-        tz = xy_tz[..., 2] * tz_scale
-        tx = (xy_tz[..., 0] / image_scale - cx) * tz / fx
-        ty = (xy_tz[..., 1] / image_scale - cy) * tz / fy
-        return ops.stack([tx, ty, tz], axis=-1)
+        camera = camera[:, None, :]  # (B, 1, 6)
+        xy = ops.convert_to_tensor(self._XY)
+        tz_scale = camera[..., 4:5]
+        # (x / image_scale - cx, y / image_scale - cy, tz)
+        centred = xy_tz / ops.where(xy, camera[..., 5:6], 1.0) - ops.where(xy, camera[..., 2:5], 0.0)
+        depth = centred[..., 2:3] * tz_scale  # Tz = tz * translation_scale_norm
+        # (.. * Tz / fx, .. * Tz / fy, tz * translation_scale_norm / 1)
+        return centred * ops.where(xy, depth, tz_scale) / ops.where(xy, camera[..., 0:3], 1.0)
 
     def compute_output_shape(self, input_shape):
         return input_shape[0]
