@@ -115,6 +115,42 @@ def test_box_deltas_round_trip_through_the_layer():
     np.testing.assert_allclose(bbox_transform_inv(anchors, deltas), boxes, atol=1e-3)
 
 
+def test_the_decoding_layers_keep_each_column_to_its_own_formula():
+    """Each output column comes from its own inputs only, in float32, non-finite values included: a
+    delta that overflows (tw = inf) widens its box to -inf / inf in x and leaves y as it is."""
+    size = 128
+    anchors, translation_anchors = (a.astype(np.float32) for a in anchors_for_shape((size, size)))
+    rng = np.random.default_rng(2)
+    deltas = rng.standard_normal((1, len(anchors), 4)).astype(np.float32)
+    deltas[0, :3] = [[0.5, -0.25, 0.0, 0.0], [0.0, 0.0, 0.0, np.inf], [np.nan, 0.0, 0.0, 0.0]]
+    boxes = np.asarray(RegressBoxes(size)(deltas))[0]
+    wa, ha = anchors[:, 2] - anchors[:, 0], anchors[:, 3] - anchors[:, 1]
+    cx = deltas[0, :, 1] * wa + (anchors[:, 0] + anchors[:, 2]) / np.float32(2)
+    cy = deltas[0, :, 0] * ha + (anchors[:, 1] + anchors[:, 3]) / np.float32(2)
+    w, h = np.exp(deltas[0, :, 3]) * wa, np.exp(deltas[0, :, 2]) * ha
+    expected = np.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], axis=-1)
+    np.testing.assert_array_equal(boxes[:3], expected[:3])  # exp(0) = 1: exact
+    # TensorFlow's exp and numpy's may differ in the last bit, which x1 = cx - w / 2 near 0 px makes a larger
+    # relative difference: compared within a thousandth of a pixel.
+    np.testing.assert_allclose(boxes, expected, rtol=1e-6, atol=1e-3)
+    assert np.isneginf(boxes[1, 0]) and np.isposinf(boxes[1, 2]) and np.isfinite(boxes[1, [1, 3]]).all()
+    assert np.isnan(boxes[2, [1, 3]]).all() and np.isfinite(boxes[2, [0, 2]]).all()
+
+    raw = rng.standard_normal((1, len(anchors), 3)).astype(np.float32)
+    raw[0, :2] = [[np.inf, 0.5, 0.8], [0.5, -0.25, np.nan]]
+    xy_tz = np.asarray(RegressTranslation(size)(raw))[0]
+    stride = translation_anchors[:, 2]
+    np.testing.assert_array_equal(xy_tz, np.stack([translation_anchors[:, 0] + raw[0, :, 0] * stride,
+                                                   translation_anchors[:, 1] + raw[0, :, 1] * stride, raw[0, :, 2]], -1))
+    camera = np.array([[600.0, 500.0, 20.0, 5.0, 1000.0, 0.5]], np.float32)
+    t = np.asarray(CalculateTxTy()([xy_tz[None], camera]))[0]
+    fx, fy, cx0, cy0, norm, scale = camera[0]
+    tz = xy_tz[:, 2] * norm
+    np.testing.assert_array_equal(t, np.stack([(xy_tz[:, 0] / scale - cx0) * tz / fx,
+                                               (xy_tz[:, 1] / scale - cy0) * tz / fy, tz], -1))
+    assert np.isposinf(t[0, 0]) and np.isfinite(t[0, 1:]).all() and np.isnan(t[1]).all()
+
+
 def test_translation_formula_hand_computed():
     size = 128
     _, translation_anchors = anchors_for_shape((size, size))
