@@ -75,6 +75,12 @@ class WeightedAdd(keras.layers.Layer):
         return {**super().get_config(), "epsilon": self.epsilon}
 
 
+# Of a (..., 3) tensor (x, y, depth): True for the two image columns. The per-anchor layers below pick
+# each column's values with it (``ops.where``) instead of slicing the columns and stacking them
+# again over every anchor, which OpenVINO's CPU plugin runs in a slow reference kernel.
+_XY_COLUMNS = (True, True, False)
+
+
 class _AnchorLayer(keras.layers.Layer):
     """Base of the layers that apply predictions to the anchors of a square input.
 
@@ -223,7 +229,7 @@ class AnchorDepth(_AnchorLayer):
         fx, tz_scale, image_scale = camera[:, 0:1], camera[:, 4:5], camera[:, 5:6]
         factor = ops.exp(ops.clip(raw[..., 2], -self.MAX_LOG_FACTOR, self.MAX_LOG_FACTOR))
         tz = factor * self.depth_reference * fx * image_scale / (sides * tz_scale)
-        return ops.stack([raw[..., 0], raw[..., 1], tz], axis=-1)
+        return ops.where(ops.convert_to_tensor(_XY_COLUMNS), raw, tz[..., None])
 
     def compute_output_shape(self, input_shape):
         return input_shape[0]
@@ -260,7 +266,7 @@ class BoxDepth(AnchorDepth):
         # (larger) object is the same factor nearer, so that log-factor is subtracted from raw_z
         # (AnchorDepth clips the result).
         log_size = (deltas[..., 2] + deltas[..., 3]) / 2.0
-        return super().call([ops.stack([raw[..., 0], raw[..., 1], raw[..., 2] - log_size], axis=-1), camera])
+        return super().call([ops.where(ops.convert_to_tensor(_XY_COLUMNS), raw, raw - log_size[..., None]), camera])
 
 
 @keras.saving.register_keras_serializable(package=_PACKAGE)
@@ -276,14 +282,13 @@ class CalculateTxTy(keras.layers.Layer):
     """
 
     # Columns x and y of the (B, A, 3) tensor take the camera's x / y values, column tz the neutral
-    # ones: the three columns are computed at once, each by its own formula's arithmetic, without a
-    # stack over every anchor (see RegressBoxes).
-    _XY = (True, True, False)
+    # ones: the three columns are computed at once, each by its own formula's arithmetic (see
+    # _XY_COLUMNS).
 
     def call(self, inputs):
         xy_tz, camera = inputs
         camera = camera[:, None, :]  # (B, 1, 6)
-        xy = ops.convert_to_tensor(self._XY)
+        xy = ops.convert_to_tensor(_XY_COLUMNS)
         tz_scale = camera[..., 4:5]
         # (x / image_scale - cx, y / image_scale - cy, tz)
         centred = xy_tz / ops.where(xy, camera[..., 5:6], 1.0) - ops.where(xy, camera[..., 2:5], 0.0)
