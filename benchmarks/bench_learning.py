@@ -12,12 +12,13 @@ Written to ``--out``: ``learning.json`` (held-out figures per variant, the
 curve, the exact ``train.py`` command) and ``learning.png`` (the curves).
 
     python benchmark.py learning [--minutes 30] [--steps N] [--variant base ...] [--recipe current|full_circle]
-        [--images N] [--image-size PX] [--out DIR] [--full]
+        [--images N] [--image-size PX] [--batch-size N] [--out DIR] [--full]
 
 The CPU protocol trains at 256 px, batch 4, on 800 training images (200
 held out); ``--full`` is the 512 px protocol for a GPU (1600 / 400 images,
 batch 8). ``--images N`` renders N images instead, the held-out ones as many;
-``--image-size PX`` trains and evaluates at another input size on the same images.
+``--image-size PX`` trains and evaluates at another input size on the same images,
+``--batch-size N`` trains with N images a step.
 """
 
 from __future__ import annotations
@@ -116,6 +117,11 @@ VARIANTS = {
     # if training from random weights with BatchNorm stays stable at it.
     "lr_2e-3": dict(flags=["--lr", "2e-3"], paper=None,
                     what="the recipe with a peak learning rate of 2e-3 instead of 1e-3"),
+    # The rotation term was weighed 10 times while the rotation did not learn at all; with the rotation
+    # learning, the far objects' depth is the tighter limit (docs/RESULTS.md), and the layers the heads
+    # share then owe the translation more of their gradient.
+    "rotation_weight_3": dict(flags=["--rotation-weight", "3"], paper=None,
+                              what="the recipe with the rotation term of the pose loss weighed 3 times, not 10"),
     # Between neighbouring evaluations held-out ADD(-S) moves by up to 0.035 (docs/RESULTS.md): the
     # weights of one step are noisy. The moving average of the trained weights is evaluated instead.
     "ema": dict(flags=["--ema", "0.998"], paper=None,
@@ -409,12 +415,14 @@ def protocol_name(args) -> str:
 
 
 def protocol_of(args) -> dict:
-    """The protocol of parsed options: ``PROTOCOLS``' cpu or full one, named, with ``--images`` and
-    ``--image-size`` applied."""
+    """The protocol of parsed options: ``PROTOCOLS``' cpu or full one, named, with ``--images``,
+    ``--image-size`` and ``--batch-size`` applied."""
     name = protocol_name(args)
     protocol = dict(with_images(PROTOCOLS[name], args.images), name=name)
     if args.image_size is not None:
         protocol["image_size"] = args.image_size
+    if args.batch_size is not None:
+        protocol["batch_size"] = args.batch_size
     return protocol
 
 
@@ -435,6 +443,9 @@ def parse_args(argv=None):
     parser.add_argument("--image-size", type=int, default=None, metavar="PX",
                         help="side of the network input, a multiple of 128 (default 256, 512 with --full); the "
                              "data are the same images at any size")
+    parser.add_argument("--batch-size", type=int, default=None, metavar="N",
+                        help="images a training step (default 4, 8 with --full); an epoch stays one pass over the "
+                             "training images, at most 200 steps")
     parser.add_argument("--seed", type=int, default=0, help="seed of the data, the weights and the order")
     parser.add_argument("--steps", type=int, default=None,
                         help="length of the learning-rate schedule in steps (whole epochs); default: what a probe "
@@ -444,6 +455,8 @@ def parse_args(argv=None):
         parser.error(f"--minutes must be > 0, got {args.minutes}")
     if args.steps is not None and args.steps < 1:
         parser.error(f"--steps must be >= 1, got {args.steps}")
+    if args.batch_size is not None and args.batch_size < 1:
+        parser.error(f"--batch-size must be >= 1, got {args.batch_size}")
     if args.image_size is not None and (args.image_size < 128 or args.image_size % 128):
         parser.error(f"--image-size must be a multiple of 128 (for example 384), got {args.image_size}")
     held_out = held_out_images(PROTOCOLS[protocol_name(args)])

@@ -53,6 +53,16 @@ def test_options_default_to_the_base_variant_and_refuse_a_zero_budget(capsys):
     with pytest.raises(SystemExit):
         bench_learning.parse_args(["--image-size", "300"])
     assert "--image-size must be a multiple of 128 (for example 384), got 300" in capsys.readouterr().err
+    # Another batch size reaches train.py's command and the epoch's length (one pass, at most 200 steps).
+    small = bench_learning.protocol_of(bench_learning.parse_args(["--batch-size", "2"]))
+    assert small["batch_size"] == 2 and small["image_size"] == 256
+    argv = bench_learning._argv(bench_learning.VARIANTS["base"], small, "/d", 0, 1, 1, "/r")
+    assert argv[argv.index("--batch-size") + 1] == "2"
+    assert bench_learning.schedule(bench_learning.VARIANTS["base"], 800, 2, 3000) == (15, 200)
+    assert bench_learning.schedule(bench_learning.VARIANTS["base"], 800, 8, 3000) == (30, 100)
+    with pytest.raises(SystemExit):
+        bench_learning.parse_args(["--batch-size", "0"])
+    assert "--batch-size must be >= 1, got 0" in capsys.readouterr().err
 
 
 def test_an_output_that_cannot_be_written_is_refused_before_any_run(tmp_path):
@@ -122,6 +132,10 @@ def test_the_recipes_differ_in_the_in_plane_turn_and_the_rotation_weight_only(tm
     fast = parsed("lr_2e-3", "current")
     assert (current["lr"], fast["lr"]) == (1e-3, 2e-3)
     assert {k for k in current if current[k] != fast[k]} == {"lr"}
+    # The rotation term weighed 3 instead of the recipe's 10, nothing else.
+    balanced = parsed("rotation_weight_3", "current")
+    assert balanced["rotation_weight"] == 3.0
+    assert {k for k in current if current[k] != balanced[k]} == {"rotation_weight"}
     # Windows of the 512 px input at the protocol's 256 px: the input size and the window, nothing else.
     windows = parsed("crop_512", "current")
     assert (windows["image_size"], windows["train_crop"]) == (512, 256) and current["train_crop"] is None
