@@ -323,6 +323,13 @@ def training_images(data: pathlib.Path, variant: dict) -> int:
     return len((data / "data" / f"{folder:02d}" / "train.txt").read_text().split())
 
 
+def training_images_of(protocol, variant) -> int:
+    """Images the variant's training split will hold under ``protocol``, before its data exist."""
+    if variant.get("data") == "occlusion":
+        return int(round(TRAIN_FRACTION * protocol["occlusion_images"]))
+    return int(round(protocol.get("train_fraction", TRAIN_FRACTION) * protocol["num_images"]))
+
+
 def _figures(logs, clock, minutes) -> dict:
     def value(key):
         return _finite(logs.get(key))
@@ -462,6 +469,12 @@ def parse_args(argv=None):
     held_out = held_out_images(PROTOCOLS[protocol_name(args)])
     if args.images is not None and args.images <= held_out:
         parser.error(f"--images must be more than the {held_out} held-out images, got {args.images}")
+    if args.batch_size is not None:
+        # Checked before any rendering: an epoch is one pass, so a step cannot take more than the split.
+        fewest = min(training_images_of(protocol_of(args), VARIANTS[name]) for name in args.variant or ["base"])
+        if args.batch_size > fewest:
+            parser.error(f"--batch-size {args.batch_size} is more than the {fewest} training images of the chosen "
+                         f"variants' data; give at most {fewest}")
     # Checked first: a run takes half an hour, and a folder found bad after it would lose its figures.
     check_output_folder(args.out, "--out")
     check_output_file(os.path.join(args.out, "learning.json"), "--out", "learning.json")

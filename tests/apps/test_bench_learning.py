@@ -63,6 +63,15 @@ def test_options_default_to_the_base_variant_and_refuse_a_zero_budget(capsys):
     with pytest.raises(SystemExit):
         bench_learning.parse_args(["--batch-size", "0"])
     assert "--batch-size must be >= 1, got 0" in capsys.readouterr().err
+    # A step larger than the training split is refused before any data are rendered.
+    assert bench_learning.training_images_of(small, bench_learning.VARIANTS["base"]) == 800
+    assert bench_learning.training_images_of(small, bench_learning.VARIANTS["scale_linear"]) == 320
+    more = bench_learning.protocol_of(bench_learning.parse_args(["--images", "4200"]))
+    assert bench_learning.training_images_of(more, bench_learning.VARIANTS["base"]) == 4000
+    assert bench_learning.parse_args(["--batch-size", "800"]).batch_size == 800
+    with pytest.raises(SystemExit):
+        bench_learning.parse_args(["--batch-size", "400", "--variant", "base", "--variant", "scale_linear"])
+    assert "--batch-size 400 is more than the 320 training images" in capsys.readouterr().err
 
 
 def test_an_output_that_cannot_be_written_is_refused_before_any_run(tmp_path):
