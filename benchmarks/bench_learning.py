@@ -327,6 +327,8 @@ def training_images_of(protocol, variant) -> int:
     """Images the variant's training split will hold under ``protocol``, before its data exist."""
     if variant.get("data") == "occlusion":
         return int(round(TRAIN_FRACTION * protocol["occlusion_images"]))
+    if variant.get("data") == "memorize":
+        return MEMORIZE_IMAGES
     return int(round(protocol.get("train_fraction", TRAIN_FRACTION) * protocol["num_images"]))
 
 

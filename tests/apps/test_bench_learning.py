@@ -66,6 +66,7 @@ def test_options_default_to_the_base_variant_and_refuse_a_zero_budget(capsys):
     # A step larger than the training split is refused before any data are rendered.
     assert bench_learning.training_images_of(small, bench_learning.VARIANTS["base"]) == 800
     assert bench_learning.training_images_of(small, bench_learning.VARIANTS["scale_linear"]) == 320
+    assert bench_learning.training_images_of(small, bench_learning.VARIANTS["memorize"]) == bench_learning.MEMORIZE_IMAGES
     more = bench_learning.protocol_of(bench_learning.parse_args(["--images", "4200"]))
     assert bench_learning.training_images_of(more, bench_learning.VARIANTS["base"]) == 4000
     assert bench_learning.parse_args(["--batch-size", "800"]).batch_size == 800
