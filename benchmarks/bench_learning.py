@@ -473,7 +473,8 @@ def parse_args(argv=None):
         parser.error(f"--images must be more than the {held_out} held-out images, got {args.images}")
     if args.batch_size is not None:
         # Checked before any rendering: an epoch is one pass, so a step cannot take more than the split.
-        fewest = min(training_images_of(protocol_of(args), VARIANTS[name]) for name in args.variant or ["base"])
+        protocol = protocol_of(args)
+        fewest = min(training_images_of(protocol, VARIANTS[name]) for name in args.variant or ["base"])
         if args.batch_size > fewest:
             parser.error(f"--batch-size {args.batch_size} is more than the {fewest} training images of the chosen "
                          f"variants' data; give at most {fewest}")
