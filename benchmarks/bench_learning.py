@@ -122,6 +122,13 @@ VARIANTS = {
     # share then owe the translation more of their gradient.
     "rotation_weight_3": dict(flags=["--rotation-weight", "3"], paper=None,
                               what="the recipe with the rotation term of the pose loss weighed 3 times, not 10"),
+    # The pose terms are nearly the whole training loss at the original's 0.02 (the focal and box terms a
+    # few percent of it at the end of a 30-minute run), and they drive the layers the heads share
+    # (python benchmark.py gradients): weighed less, the detection terms, whose features read where the
+    # object is and how large it appears, shape those layers more.
+    "transformation_weight_0.005": dict(flags=["--transformation-weight", "0.005"], paper=None,
+                                        what="the recipe with the transformation (pose) loss weighed 0.005 "
+                                             "instead of the original's 0.02"),
     # Between neighbouring evaluations held-out ADD(-S) moves by up to 0.035 (docs/RESULTS.md): the
     # weights of one step are noisy. The moving average of the trained weights is evaluated instead.
     "ema": dict(flags=["--ema", "0.998"], paper=None,

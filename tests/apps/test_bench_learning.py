@@ -146,6 +146,10 @@ def test_the_recipes_differ_in_the_in_plane_turn_and_the_rotation_weight_only(tm
     balanced = parsed("rotation_weight_3", "current")
     assert balanced["rotation_weight"] == 3.0
     assert {k for k in current if current[k] != balanced[k]} == {"rotation_weight"}
+    # The pose loss weighed a quarter of the original's 0.02 against the detection terms, nothing else.
+    lighter = parsed("transformation_weight_0.005", "current")
+    assert (current["transformation_weight"], lighter["transformation_weight"]) == (0.02, 0.005)
+    assert {k for k in current if current[k] != lighter[k]} == {"transformation_weight"}
     # Windows of the 512 px input at the protocol's 256 px: the input size and the window, nothing else.
     windows = parsed("crop_512", "current")
     assert (windows["image_size"], windows["train_crop"]) == (512, 256) and current["train_crop"] is None
