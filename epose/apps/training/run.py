@@ -24,6 +24,7 @@ fails leaves it as it was.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import json
 import os
 import pathlib
@@ -221,7 +222,39 @@ def _fit(model, data, validation_generator, args, callbacks, run_dir, initial_ep
         message = f"Training stopped: {error}; {where}."
         print(message, file=sys.stderr)
         return TrainResult(EXIT_NAN, run_dir, model, {}, initial_epoch, message)
+    finally:
+        _close_stopped_epoch(data)
     return TrainResult(EXIT_OK, run_dir, model, dict(history.history), initial_epoch)
+
+
+def _close_stopped_epoch(data) -> int:
+    """Closes the epoch generators that a ``fit`` on ``data`` left suspended; returns how many it closed.
+
+    A ``fit`` stopped inside an epoch (a budget, Ctrl-C, a NaN loss) leaves Keras's generator of
+    that epoch suspended, in a reference cycle with the tf.data iterator it reads. The garbage
+    collector frees such a cycle in no set order; where it frees the dataset's generator function
+    before the iterator, the iterator's finalizer fails and TensorFlow prints a "Could not find
+    callback with key=pyfunc_N" trace, long after the run ended well. Closed here, the generator
+    lets go of the iterator at once, while its dataset still lives.
+
+    Args:
+        data: what ``fit`` was given (a ``keras.utils.PyDataset`` such as ``StepDataset``; anything
+            else is left alone).
+    """
+    if not isinstance(data, keras.utils.PyDataset):
+        return 0
+    try:
+        from keras.src.trainers.epoch_iterator import EpochIterator
+    except ImportError:  # a Keras without this module: its fit may not leave the cycle either
+        return 0
+    closed = 0
+    for thing in gc.get_objects():
+        if isinstance(thing, EpochIterator) and getattr(thing.data_adapter, "py_dataset", None) is data:
+            suspended = getattr(thing, "_epoch_iterator", None)
+            if suspended is not None and hasattr(suspended, "close"):
+                suspended.close()
+                closed += 1
+    return closed
 
 
 def train(argv=None, extra_callbacks=()) -> TrainResult:
