@@ -403,14 +403,24 @@ def run_variant(name, protocol, seed, minutes, out, steps=None, recipe="current"
     figures = _figures(clock.last_logs, clock, minutes)
     figures.update(command=shlex.join(["python", "train.py", *argv]),
                    probe_step_seconds=None if probe is None else round(probe, 3), planned_steps=epochs * steps_per_epoch,
-                   paper_ADD_S=variant["paper"], what=variant["what"], exit_code=result.exit_code)
+                   paper_ADD_S=variant["paper"], what=variant["what"], exit_code=result.exit_code,
+                   data=variant.get("data", "linemod"))
     return figures
+
+
+def plot_title(results: dict) -> str:
+    """The plot's title, naming the data the variants of ``results`` trained on (their figures' ``data``;
+    a report written before that key has the bunny's)."""
+    scenes = {"occlusion" if figures.get("data") == "occlusion" else "bunny" for figures in results.values()}
+    subject = {frozenset({"occlusion"}): "the synthetic Occlusion scene",
+               frozenset({"bunny"}): f"the synthetic {OBJECT[0]}"}.get(frozenset(scenes), "synthetic data")
+    return f"Learning from scratch on {subject}"
 
 
 def plot(results: dict, path: pathlib.Path) -> None:
     """The learning curves (held-out ADD(-S) against training steps) as a PNG."""
     plot_learning_curves({name: figures["curve"] for name, figures in results.items()}, path,
-                         title=f"Learning from scratch on the synthetic {OBJECT[0]}")
+                         title=plot_title(results))
 
 
 def held_out_images(protocol) -> int:

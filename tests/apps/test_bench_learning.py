@@ -35,6 +35,13 @@ def test_plot_writes_a_real_png_of_the_curves(tmp_path):
     assert len({tuple(pixel) for pixel in image.reshape(-1, 3)[::97]}) > 3  # not a blank canvas
 
 
+def test_the_plot_names_the_data_its_variants_trained_on():
+    bunny, scene = {"curve": [], "data": "linemod"}, {"curve": [], "data": "occlusion"}
+    assert bench_learning.plot_title({"base": bunny, "old": {"curve": []}}).endswith("the synthetic bunny")
+    assert bench_learning.plot_title({"scale_linear": scene}).endswith("the synthetic Occlusion scene")
+    assert bench_learning.plot_title({"base": bunny, "scale_linear": scene}).endswith("on synthetic data")
+
+
 def test_options_default_to_the_base_variant_and_refuse_a_zero_budget(capsys):
     args = bench_learning.parse_args([])
     assert args.minutes == 30.0 and args.variant is None and not args.full
