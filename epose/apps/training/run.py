@@ -245,7 +245,7 @@ def _close_stopped_epoch(data) -> int:
         return 0
     try:
         from keras.src.trainers.epoch_iterator import EpochIterator
-    except ImportError:  # a Keras without this module: its fit may not leave the cycle either
+    except ImportError:  # a Keras laid out otherwise: nothing here knows what its fit leaves behind
         return 0
     closed = 0
     for thing in gc.get_objects():
