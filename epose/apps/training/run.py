@@ -249,7 +249,8 @@ def _close_stopped_epoch(data) -> int:
         return 0
     closed = 0
     for thing in gc.get_objects():
-        if isinstance(thing, EpochIterator) and getattr(thing.data_adapter, "py_dataset", None) is data:
+        if isinstance(thing, EpochIterator) and \
+                getattr(getattr(thing, "data_adapter", None), "py_dataset", None) is data:
             suspended = getattr(thing, "_epoch_iterator", None)
             if suspended is not None and hasattr(suspended, "close"):
                 suspended.close()
