@@ -38,7 +38,7 @@ import tempfile
 from epose.apps.training.recipe import BUILT_IN_RECIPE, FULL_CIRCLE_DEFAULTS, recipe_flags, warmup_steps
 from epose.core.cli import check_output_file, check_output_folder
 from epose.core.files import write_atomically
-from generators.synthetic.spec import DatasetSpec
+from generators.synthetic.spec import DatasetSpec, train_count
 from eval.plots import plot_learning_curves
 
 PROTOCOLS = {
@@ -333,10 +333,10 @@ def training_images(data: pathlib.Path, variant: dict) -> int:
 def training_images_of(protocol, variant) -> int:
     """Images the variant's training split will hold under ``protocol``, before its data exist."""
     if variant.get("data") == "occlusion":
-        return int(round(TRAIN_FRACTION * protocol["occlusion_images"]))
+        return train_count(protocol["occlusion_images"], TRAIN_FRACTION)
     if variant.get("data") == "memorize":
         return MEMORIZE_IMAGES
-    return int(round(protocol.get("train_fraction", TRAIN_FRACTION) * protocol["num_images"]))
+    return train_count(protocol["num_images"], protocol.get("train_fraction", TRAIN_FRACTION))
 
 
 def _figures(logs, clock, minutes) -> dict:
@@ -424,8 +424,8 @@ def plot(results: dict, path: pathlib.Path) -> None:
 
 
 def held_out_images(protocol) -> int:
-    """The held-out images of a protocol's bunny data: the share of its num_images not trained on."""
-    return round((1 - TRAIN_FRACTION) * protocol["num_images"])
+    """The held-out images of a protocol's bunny data: those of its num_images the split does not train on."""
+    return protocol["num_images"] - training_images_of(protocol, VARIANTS["base"])
 
 
 def with_images(protocol, images):

@@ -31,6 +31,7 @@ from generators.synthetic.spec import (
     SceneParams,
     SyntheticDataError,
     camera_for,
+    train_count,
     validate,
 )
 from generators.synthetic.writer import generate_dataset, is_complete, read_info
@@ -40,5 +41,5 @@ __all__ = [
     "PreparedObject", "Renderer", "SCENES", "SceneParams", "SyntheticDataError", "camera_for",
     "generate_dataset", "is_complete", "main", "object_table", "parse_args", "prepare_object", "print_progress",
     "read_info", "sample_light", "select_objects",
-    "spec_from_args", "user_objects", "validate",
+    "spec_from_args", "train_count", "user_objects", "validate",
 ]

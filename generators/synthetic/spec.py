@@ -198,3 +198,10 @@ def validate(spec: DatasetSpec) -> None:
         if foreign:
             raise SyntheticDataError(
                 f"The occlusion scene holds only the Occlusion ids {sorted(OCCLUSION_OBJECTS)}; got {foreign}.")
+
+
+def train_count(count: int, train_fraction: float) -> int:
+    """How many of ``count`` images the split (``writer.split_ids``) puts in the training part: each part
+    non-empty when there are 2 images or more."""
+    num_train = int(round(train_fraction * count))
+    return min(max(num_train, 1), count - 1) if count > 1 else count

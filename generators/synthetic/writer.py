@@ -47,7 +47,8 @@ from epose.core import datasets, files, geometry, locks, meshes
 from generators.synthetic import scene
 from generators.synthetic.objects import prepare_object
 from generators.synthetic.renderer import Renderer
-from generators.synthetic.spec import INFO_FILE, OCCLUSION_OBJECTS, DatasetSpec, SyntheticDataError, validate
+from generators.synthetic.spec import (INFO_FILE, OCCLUSION_OBJECTS, DatasetSpec, SyntheticDataError, train_count,
+                                      validate)
 
 
 # === Layout ===
@@ -75,8 +76,7 @@ def split_ids(ids, seed: int, folder_id: int, train_fraction: float) -> tuple:
     """(train ids, test ids): disjoint, seeded, sorted; each part non-empty when there are 2 ids or more."""
     ids = np.asarray(sorted(ids))
     order = np.random.default_rng([int(seed), int(folder_id), 2**31 - 1]).permutation(len(ids))
-    num_train = int(round(train_fraction * len(ids)))
-    num_train = min(max(num_train, 1), len(ids) - 1) if len(ids) > 1 else len(ids)
+    num_train = train_count(len(ids), train_fraction)
     return sorted(int(i) for i in ids[order[:num_train]]), sorted(int(i) for i in ids[order[num_train:]])
 
 

@@ -517,3 +517,13 @@ def test_upright_viewpoints_see_the_object_from_above_its_ground_plane_with_its_
     with pytest.raises(synthetic.SyntheticDataError, match="viewpoints"):
         synthetic.generate_dataset("/nonexistent", synthetic.DatasetSpec(
             params=dataclasses.replace(SceneParams(), viewpoints="sideways")))
+
+
+def test_the_split_holds_as_many_training_images_as_train_count_says():
+    from generators.synthetic.spec import train_count
+    from generators.synthetic.writer import split_ids
+
+    for count, fraction in [(1000, 0.8), (400, 0.8), (7, 0.5), (2, 0.99), (2, 0.01), (1, 0.8)]:
+        train, test = split_ids(range(count), seed=0, folder_id=6, train_fraction=fraction)
+        assert len(train) == train_count(count, fraction) and len(train) + len(test) == count
+    assert (train_count(1000, 0.8), train_count(2, 0.99), train_count(2, 0.01), train_count(1, 0.8)) == (800, 1, 1, 1)
