@@ -411,10 +411,12 @@ def run_variant(name, protocol, seed, minutes, out, steps=None, recipe="current"
 def plot_title(results: dict) -> str:
     """The plot's title, naming the data the variants of ``results`` trained on (their figures' ``data``;
     a report written before that key has the bunny's)."""
-    scenes = {"occlusion" if figures.get("data") == "occlusion" else "bunny" for figures in results.values()}
-    subject = {frozenset({"occlusion"}): "the synthetic Occlusion scene",
-               frozenset({"bunny"}): f"the synthetic {OBJECT[0]}"}.get(frozenset(scenes), "synthetic data")
-    return f"Learning from scratch on {subject}"
+    occlusion = {figures.get("data") == "occlusion" for figures in results.values()}
+    if occlusion == {True}:
+        return "Learning from scratch on the synthetic Occlusion scene"
+    if occlusion == {False}:
+        return f"Learning from scratch on the synthetic {OBJECT[0]}"
+    return "Learning from scratch on synthetic data"
 
 
 def plot(results: dict, path: pathlib.Path) -> None:
