@@ -350,6 +350,9 @@ def _figures(logs, clock, minutes) -> dict:
             "size_error_percent": value("mean_size_error_percent"),
             "volume_ratio_symmetric": value("mean_volume_ratio_symmetric"),
             "volume_ratio_asymmetric": value("mean_volume_ratio_asymmetric"),
+            # Medians beside the means: a few outsized instances lift a mean over a collapse of most.
+            "volume_ratio_symmetric_median": value("median_volume_ratio_symmetric"),
+            "volume_ratio_asymmetric_median": value("median_volume_ratio_asymmetric"),
             "steps": clock.steps, "minutes": round(clock.train_s / 60.0, 2), "budget_minutes": minutes,
             "curve": [point[:2] for point in clock.curve], "curve_minutes": [point[2] for point in clock.curve],
             # The pose errors of the matched detections at each evaluation (None: no match).

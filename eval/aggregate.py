@@ -179,9 +179,15 @@ def _curve(normalized_errors, num_annotations, grid):
 
 
 def _stats(values):
+    """(mean, standard deviation, median) of ``values``; NaN for each without values.
+
+    The median is reported beside the mean because a few extreme instances can lift a mean far from
+    what most instances show: most predicted volumes collapsed to nearly nothing and a handful grown
+    tenfold give a mean volume ratio near 1.
+    """
     if values.size == 0:
-        return math.nan, math.nan
-    return float(values.mean()), float(values.std())
+        return math.nan, math.nan, math.nan
+    return float(values.mean()), float(values.std()), float(np.median(values))
 
 
 def _class_metrics(m: ClassMatches, diameter, symmetric, thr: Thresholds, grid):
@@ -216,7 +222,7 @@ def _class_metrics(m: ClassMatches, diameter, symmetric, thr: Thresholds, grid):
         ("volume_ratio_symmetric", m.volume_ratio_symmetric),
         ("volume_ratio_asymmetric", m.volume_ratio_asymmetric),
     ):
-        metrics[f"mean_{key}"], metrics[f"std_{key}"] = _stats(values)
+        metrics[f"mean_{key}"], metrics[f"std_{key}"], metrics[f"median_{key}"] = _stats(values)
     curves = {
         "ADD(-S)": _curve(mixed / diameter, n, grid["fraction"]),
         "ADD-S": _curve(m.add_s, n, grid["distance"]),

@@ -204,9 +204,10 @@ def evaluate(prediction_model, generator, score_threshold=EVALUATION_SCORE_THRES
             result forms (BOP CSV, nuScenes submission, KITTI labels) share this one pass.
     Returns:
         dict: "overall" {metric: float} with "ADD", "ADD-S", "ADD(-S)",
-        "5cm_5deg", "2D_projection", "mAP", "AUC_ADD-S", "AUC_ADD(-S)",
-        "mean_/std_translation_error" (data units), "mean_/std_rotation_error"
-        (degrees), "mean_/std_ADD_error", "..._ADD-S_error",
+        "5cm_5deg", "2D_projection", "mAP", "AUC_ADD-S", "AUC_ADD(-S)", the
+        mean, standard deviation and median of each error over the matched
+        detections: "mean_/std_/median_translation_error" (data units),
+        "..._rotation_error" (degrees), "..._ADD_error", "..._ADD-S_error",
         "..._ADD(-S)_error" (data units), "..._projection_error" (pixels),
         "..._size_error_percent", "..._volume_ratio" and
         "..._volume_ratio_symmetric" and "..._volume_ratio_asymmetric" (instances

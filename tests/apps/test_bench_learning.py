@@ -26,6 +26,17 @@ def test_figures_take_the_last_evaluation_and_drop_undefined_values():
     assert figures["curve_translation_error_mm"] == [None, 100.0, 20.25]
 
 
+def test_figures_carry_the_median_volume_ratios_beside_the_means():
+    logs = {"ADD(-S)": 0.0, "mean_volume_ratio_asymmetric": 0.81, "median_volume_ratio_asymmetric": 0.04,
+            "mean_volume_ratio_symmetric": 0.98, "median_volume_ratio_symmetric": 0.97}
+    figures = bench_learning._figures(logs, _Clock(), minutes=2.0)
+    assert figures["volume_ratio_asymmetric"] == 0.81 and figures["volume_ratio_asymmetric_median"] == 0.04
+    assert figures["volume_ratio_symmetric_median"] == 0.97
+    # A run without a scale subnet has neither.
+    plain = bench_learning._figures({"ADD(-S)": 0.0}, _Clock(), minutes=2.0)
+    assert plain["volume_ratio_symmetric_median"] is None and plain["volume_ratio_asymmetric_median"] is None
+
+
 def test_plot_writes_a_real_png_of_the_curves(tmp_path):
     figures = bench_learning._figures({"ADD(-S)": 0.125}, _Clock(), minutes=2.0)
     path = tmp_path / "learning.png"

@@ -57,6 +57,23 @@ def test_aggregate_reports_the_mean_size_error_and_volume_ratio_and_nan_without_
     assert math.isnan(without["overall"]["mean_size_error_percent"])
 
 
+def test_the_median_volume_ratio_shows_a_collapse_that_a_few_outliers_hide_from_the_mean():
+    # Four of five instances shrink to a twentieth of their volume, one grows fifty-fold.
+    ratios = [0.05, 0.04, 0.06, 0.05, 50.0]
+    matches = ClassMatches(5, scores=[0.9] * 5, true_positives=[True] * 5, add=[1.0] * 5, add_s=[1.0] * 5,
+                           rotation_error=[1.0] * 5, translation_error=[1.0, 2.0, 3.0, 4.0, 100.0],
+                           projection_error=[1.0] * 5, size_error=[60.0] * 5, volume_ratio=ratios,
+                           symmetric=[True, True, True, False, False])
+    overall = aggregate({0: matches}, {0: 100.0}, {0: False})["overall"]
+    assert overall["mean_volume_ratio"] == pytest.approx(10.04)
+    assert overall["median_volume_ratio"] == pytest.approx(0.05)
+    assert overall["median_volume_ratio_symmetric"] == pytest.approx(0.05)
+    assert overall["median_volume_ratio_asymmetric"] == pytest.approx(25.025)
+    assert overall["median_translation_error"] == pytest.approx(3.0)
+    empty = aggregate({0: _matches()}, {0: 100.0}, {0: False})["overall"]
+    assert math.isnan(empty["median_volume_ratio"]) and math.isnan(empty["median_size_error_percent"])
+
+
 def test_class_matches_refuse_size_figures_that_do_not_match_the_detections():
     with pytest.raises(ValueError, match="size_error must have one value per matched detection"):
         _matches([10.0], [1.0])
