@@ -13,7 +13,7 @@ from typing import Mapping
 
 import numpy as np
 
-from eval.matching import average_precision
+from eval.matching import FALSE_POSITIVE_KINDS, average_precision
 
 AVERAGES = ("class", "instance")
 
@@ -80,6 +80,9 @@ class ClassMatches:
         symmetric: (M,) bool, whether each matched instance is of a symmetric
             object (instance flags, so that a class joining several objects is
             covered), or (0,) when not known.
+        false_positive_kinds: (D,) str, what each detection that matched
+            nothing is ("" for a true positive; see
+            ``eval.matching.false_positive_kinds``), or (0,) when not known.
     ``volume_ratio_symmetric`` and ``volume_ratio_asymmetric`` are the
     ``volume_ratio`` of the matched instances of symmetric objects and of the
     others ((0,) without ratios or flags): a collapse of the size can hit either.
@@ -96,6 +99,7 @@ class ClassMatches:
     size_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
     volume_ratio: np.ndarray = field(default_factory=lambda: np.zeros(0))
     symmetric: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    false_positive_kinds: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=str))
 
     def __post_init__(self):
         self.scores = _vector(self.scores)
@@ -120,6 +124,15 @@ class ClassMatches:
                     f"{name} must have one value per matched detection ({matched}) or none, got {values.shape[0]}."
                 )
             setattr(self, name, values)
+        self.false_positive_kinds = np.asarray(self.false_positive_kinds, dtype=str).reshape(-1)
+        if self.false_positive_kinds.shape[0] not in (0, self.scores.shape[0]):
+            raise ValueError(
+                f"false_positive_kinds must have one entry per detection ({self.scores.shape[0]}) or none, "
+                f"got {self.false_positive_kinds.shape[0]}."
+            )
+        unknown = set(self.false_positive_kinds.tolist()) - {"", *FALSE_POSITIVE_KINDS}
+        if unknown:
+            raise ValueError(f"false_positive_kinds must be '' or one of {FALSE_POSITIVE_KINDS}, got {sorted(unknown)}.")
         if not 0 <= matched <= self.num_annotations:
             raise ValueError(
                 f"{matched} matched detections cannot exceed the {self.num_annotations} annotations."
@@ -132,6 +145,13 @@ class ClassMatches:
     @property
     def volume_ratio_asymmetric(self) -> np.ndarray:
         return self._volume_ratio_of(False)
+
+    def false_positive_counts(self) -> dict:
+        """{"false_positives_<kind>": count} of each kind; {} when the kinds are not known."""
+        if self.false_positive_kinds.shape != self.scores.shape:
+            return {}
+        return {f"false_positives_{kind}": int(np.count_nonzero(self.false_positive_kinds == kind))
+                for kind in FALSE_POSITIVE_KINDS}
 
     def _volume_ratio_of(self, symmetric: bool) -> np.ndarray:
         if self.volume_ratio.size == 0 or self.symmetric.size == 0:
@@ -199,6 +219,7 @@ def _class_metrics(m: ClassMatches, diameter, symmetric, thr: Thresholds, grid):
         "num_annotations": int(n),
         "num_detections": int(m.scores.size),
         "num_matched": int(m.true_positives.sum()),
+        **m.false_positive_counts(),
         "symmetric": bool(symmetric),
         "diameter": float(diameter),
         "mAP": average_precision(m.scores, m.true_positives, n),
@@ -231,6 +252,8 @@ def _class_metrics(m: ClassMatches, diameter, symmetric, thr: Thresholds, grid):
 
 
 COUNT_KEYS = ("num_annotations", "num_detections", "num_matched")
+# Counts of the false positives by kind, summed over the classes where the kinds are known.
+FALSE_POSITIVE_KEYS = tuple(f"false_positives_{kind}" for kind in FALSE_POSITIVE_KINDS)
 # Per-class entries that describe the class rather than measure it.
 CLASS_FACTS = ("name", "symmetric", "diameter")
 # Overall metrics that are NaN when no class has annotations.
@@ -253,7 +276,7 @@ def _per_class(class_matches, diameters, symmetric, thr, names, grid):
         if matches.num_annotations == 0:
             per_class[label] = {"name": name, "num_annotations": 0,
                                 "num_detections": int(matches.scores.size), "num_matched": 0,
-                                "mAP": 0.0}
+                                **matches.false_positive_counts(), "mAP": 0.0}
             continue
         metrics, curves = _class_metrics(matches, float(diameters[label]), bool(symmetric.get(label, False)), thr, grid)
         per_class[label] = {"name": name, **metrics}
@@ -270,12 +293,14 @@ def _class_weights(weights, labels, average):
 def _overall(per_class, weights, average):
     """Counts summed over classes; metrics averaged over the classes with annotations."""
     overall = {key: sum(int(c.get(key, 0)) for c in per_class.values()) for key in COUNT_KEYS}
+    if per_class and all(key in c for c in per_class.values() for key in FALSE_POSITIVE_KEYS):
+        overall.update({key: sum(c[key] for c in per_class.values()) for key in FALSE_POSITIVE_KEYS})
     labels = list(weights)
     if not labels:
         overall.update({key: math.nan for key in ACCURACY_KEYS})
         return overall
     w = _class_weights(weights, labels, average)
-    for key in (k for k in per_class[labels[0]] if k not in COUNT_KEYS and k not in CLASS_FACTS):
+    for key in (k for k in per_class[labels[0]] if k not in COUNT_KEYS + FALSE_POSITIVE_KEYS + CLASS_FACTS):
         values = np.array([per_class[label][key] for label in labels])
         finite = np.isfinite(values)
         overall[key] = float(np.sum(values[finite] * w[finite]) / np.sum(w[finite])) if finite.any() else math.nan
@@ -318,7 +343,10 @@ def aggregate(class_matches: Mapping[int, ClassMatches], diameters: Mapping[int,
             original's default); "instance": weighted by annotations.
     Returns:
         dict with
-          "overall": {metric: float} (the keys of a class, counts summed),
+          "overall": {metric: float} (the keys of a class, counts summed: the
+                     detections, matches and, where every class knows them, the
+                     false positives by kind, "false_positives_duplicate",
+                     "..._mislocated" and "..._background"),
           "per_class": {label: {"name", metric: float, ...}},
           "curves": {"ADD(-S)": {"thresholds": fractions of the diameter,
                      "overall": [...], label: [...]}, "ADD-S": {"thresholds":

@@ -26,7 +26,7 @@ from eval import metrics
 from eval.aggregate import ClassMatches, Thresholds, aggregate, size_errors
 from eval.detections import Detections, filtered_model, interpret_outputs, predict, select_detections
 from eval.generator_view import Annotations, GeneratorView
-from eval.matching import match_detections
+from eval.matching import false_positive_kinds, match_detections
 from eval.plots import draw_poses, plot_accuracy_curves
 from eval.report import write_report
 
@@ -44,6 +44,7 @@ class _ClassAccumulator:
     num_annotations: int = 0
     scores: list = field(default_factory=list)
     true_positives: list = field(default_factory=list)
+    false_positive_kinds: list = field(default_factory=list)
     pred_axis_angle: list = field(default_factory=list)
     pred_t: list = field(default_factory=list)
     pred_scale: list = field(default_factory=list)
@@ -57,8 +58,9 @@ class _ClassAccumulator:
         """Computes the pose errors of the matched detections (batched)."""
         scores = np.concatenate(self.scores) if self.scores else np.zeros(0)
         hits = np.concatenate(self.true_positives) if self.true_positives else np.zeros(0, dtype=bool)
+        kinds = np.concatenate(self.false_positive_kinds) if self.false_positive_kinds else np.zeros(0, dtype=str)
         if not self.pred_t:
-            return ClassMatches(self.num_annotations, scores, hits)
+            return ClassMatches(self.num_annotations, scores, hits, false_positive_kinds=kinds)
         R_pred = geometry.axis_angle_to_matrix(np.array(self.pred_axis_angle))
         R_gt = geometry.axis_angle_to_matrix(np.array(self.gt_axis_angle))
         t_pred, t_gt = np.array(self.pred_t), np.array(self.gt_t)
@@ -76,7 +78,7 @@ class _ClassAccumulator:
             projection_error=metrics.projection_error_2d(
                 R_pred, t_pred, R_gt, t_gt, points, np.array(self.camera), scale, scale_gt),
             size_error=size_error, volume_ratio=volume_ratio,
-            symmetric=np.array(self.gt_symmetric, dtype=bool),
+            symmetric=np.array(self.gt_symmetric, dtype=bool), false_positive_kinds=kinds,
         )
 
 
@@ -92,6 +94,7 @@ def _accumulate(accumulators, detections: Detections, gt: Annotations, camera_ma
                                  gt.boxes[gt_index], iou_threshold, strategy=matching)
         acc.scores.append(detections.scores[det_index])
         acc.true_positives.append(found.true_positives)
+        acc.false_positive_kinds.append(false_positive_kinds(found, iou_threshold))
         for d, g in zip(det_index[found.true_positives], gt_index[found.gt_index[found.true_positives]]):
             acc.pred_axis_angle.append(detections.axis_angle[d])
             acc.pred_t.append(detections.translations[d])
@@ -211,7 +214,11 @@ def evaluate(prediction_model, generator, score_threshold=EVALUATION_SCORE_THRES
         "..._ADD(-S)_error" (data units), "..._projection_error" (pixels),
         "..._size_error_percent", "..._volume_ratio" and
         "..._volume_ratio_symmetric" and "..._volume_ratio_asymmetric" (instances
-        of symmetric objects and of the others; NaN without a predicted scale) and counts; "per_class" {label: same, with "name"}; "curves";
+        of symmetric objects and of the others; NaN without a predicted scale) and counts:
+        "num_annotations", "num_detections", "num_matched" and the false positives by
+        kind (``eval.matching.false_positive_kinds``), "false_positives_duplicate",
+        "false_positives_mislocated", "false_positives_background";
+        "per_class" {label: same, with "name"}; "curves";
         "thresholds"; "settings".
     """
     model = filtered_model(prediction_model, score_threshold, max_detections)

@@ -17,6 +17,10 @@ import numpy as np
 from epose.core.geometry import box_iou, check_boxes
 
 MATCHING_STRATEGIES = ("original", "unassigned")
+# What a false positive is (``false_positive_kinds``), and the largest IoU with an annotation below
+# which it is background rather than a misplaced box of that object.
+FALSE_POSITIVE_KINDS = ("duplicate", "mislocated", "background")
+BACKGROUND_IOU = 0.1
 
 
 @dataclass(frozen=True)
@@ -28,10 +32,13 @@ class ImageMatches:
             detection (in the order given), -1 for a false positive.
         iou: (D,) float64. IoU with the annotation each detection was
             compared with (0 when there was none).
+        max_iou: (D,) float64. The largest IoU of each detection with any
+            annotation, taken or not (0 without annotations).
     """
 
     gt_index: np.ndarray
     iou: np.ndarray
+    max_iou: np.ndarray
 
     @property
     def true_positives(self) -> np.ndarray:
@@ -73,7 +80,7 @@ def match_detections(detection_boxes, detection_scores, gt_boxes, iou_threshold=
     gt_index = np.full(det.shape[0], -1, dtype=np.int64)
     best_iou = np.zeros(det.shape[0])
     if det.shape[0] == 0 or gt.shape[0] == 0:
-        return ImageMatches(gt_index, best_iou)
+        return ImageMatches(gt_index, best_iou, np.zeros(det.shape[0]))
     overlaps = box_iou(det, gt, pixel_offset=pixel_offset)
     taken = np.zeros(gt.shape[0], dtype=bool)
     for d in np.argsort(-scores, kind="stable"):
@@ -83,7 +90,33 @@ def match_detections(detection_boxes, detection_scores, gt_boxes, iou_threshold=
         if candidates[g] >= iou_threshold and not taken[g]:
             taken[g] = True
             gt_index[d] = g
-    return ImageMatches(gt_index, best_iou)
+    return ImageMatches(gt_index, best_iou, overlaps.max(axis=1))
+
+
+def false_positive_kinds(matches: ImageMatches, iou_threshold=0.5, background_iou=BACKGROUND_IOU) -> np.ndarray:
+    """Why each detection that matched nothing is a false positive.
+
+    A low mAP alone does not say whether a detector fires twice on one object,
+    misplaces its box or fires where no object is; each asks for another
+    remedy (the NMS, the box head, the scores).
+
+    Args:
+        matches: ImageMatches of one image and class.
+        iou_threshold: float. The IoU of a true positive that ``matches`` was found with.
+        background_iou: float. Below this largest IoU with any annotation a
+            false positive is background (0.1).
+    Returns:
+        (D,) str: "" for a true positive; "duplicate" where the detection
+        overlaps an annotation by ``iou_threshold`` or more that another,
+        higher-scored detection matched; "mislocated" where its largest IoU
+        is in [``background_iou``, ``iou_threshold``); "background" below.
+    """
+    kinds = np.full(matches.gt_index.shape[0], "", dtype=f"<U{max(map(len, FALSE_POSITIVE_KINDS))}")
+    false = ~matches.true_positives
+    kinds[false & (matches.max_iou >= iou_threshold)] = "duplicate"
+    kinds[false & (matches.max_iou < iou_threshold) & (matches.max_iou >= background_iou)] = "mislocated"
+    kinds[false & (matches.max_iou < background_iou)] = "background"
+    return kinds
 
 
 def compute_ap(recall, precision):

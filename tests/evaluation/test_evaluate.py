@@ -143,6 +143,16 @@ def test_an_unreadable_image_is_skipped_counted_and_named_and_the_others_are_sco
         evaluate(detector, DamagedImageGenerator([0, 1, 2]), symmetric_classes=[])
 
 
+def test_the_evaluation_says_what_its_false_positives_are(detector):
+    # The true pose at 0.3 matches; the detection at 0.9 overlaps nothing.
+    result = evaluate(detector, OneImageGenerator(), symmetric_classes=[])
+    overall = result["overall"]
+    assert overall["num_detections"] == 2 and overall["num_matched"] == 1
+    assert (overall["false_positives_duplicate"], overall["false_positives_mislocated"],
+            overall["false_positives_background"]) == (0, 0, 1)
+    assert "false positives: 0 duplicate, 0 mislocated, 1 background" in format_summary(result)
+
+
 def test_a_higher_evaluation_threshold_reaches_the_view(detector):
     overall = evaluate(detector, OneImageGenerator(), score_threshold=0.5, symmetric_classes=[])["overall"]
     assert detector.view_calls[-1] == (0.5, MAX_DETECTIONS)

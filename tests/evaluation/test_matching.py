@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from eval.aggregate import ClassMatches, Thresholds, aggregate
-from eval.matching import average_precision, box_iou, compute_ap, match_detections
+from eval.matching import average_precision, box_iou, compute_ap, false_positive_kinds, match_detections
 
 
 def test_box_iou_hand_values():
@@ -37,6 +37,44 @@ def test_duplicate_detections_only_the_best_scoring_one_matches():
     np.testing.assert_allclose(found.iou, [1.0, 39 * 40 / 1600])
     # Precision 1 at recall 1, then 0.5: AP 1.
     assert average_precision([0.3, 0.9], found.true_positives, 1) == pytest.approx(1.0)
+
+
+def test_false_positives_are_told_apart_as_duplicate_mislocated_or_background():
+    gt = [[0, 0, 99, 99]]
+    dets = [[0, 0, 99, 99],      # the match
+            [5, 0, 104, 99],     # the same object again (IoU 0.9 with a taken annotation)
+            [50, 0, 149, 99],    # IoU 1/3: a misplaced box
+            [300, 300, 399, 399]]  # nothing there
+    for strategy in ("original", "unassigned"):
+        found = match_detections(dets, [0.9, 0.8, 0.7, 0.6], gt, strategy=strategy)
+        np.testing.assert_allclose(found.max_iou, [1.0, 95 * 100 / 10500, 1 / 3, 0.0])
+        kinds = false_positive_kinds(found, iou_threshold=0.5)
+        assert kinds.tolist() == ["", "duplicate", "mislocated", "background"]
+    # A lower bar for the background, and no annotations at all.
+    assert false_positive_kinds(match_detections(dets, [0.9, 0.8, 0.7, 0.6], gt), 0.5, background_iou=0.5
+                                ).tolist() == ["", "duplicate", "background", "background"]
+    assert false_positive_kinds(match_detections(dets[:2], [0.9, 0.8], []), 0.5).tolist() == ["background"] * 2
+
+
+def test_aggregate_counts_false_positives_by_kind_over_classes_and_only_where_known():
+    kinds = ["", "duplicate", "background"]
+    c0 = ClassMatches(1, scores=[0.9, 0.8, 0.7], true_positives=[True, False, False], add=[1.0], add_s=[1.0],
+                      rotation_error=[1.0], translation_error=[1.0], projection_error=[1.0],
+                      false_positive_kinds=kinds)
+    empty = ClassMatches(0, scores=[0.5], true_positives=[False], false_positive_kinds=["background"])
+    result = aggregate({0: c0, 3: empty}, {0: 100.0, 3: 10.0}, {})
+    assert result["per_class"][0]["false_positives_duplicate"] == 1
+    overall = result["overall"]
+    assert (overall["false_positives_duplicate"], overall["false_positives_mislocated"],
+            overall["false_positives_background"]) == (1, 0, 2)
+    # Kinds not given: no counts, rather than counts of zero.
+    unknown = ClassMatches(1, scores=[0.9, 0.8], true_positives=[True, False], add=[1.0], add_s=[1.0],
+                           rotation_error=[1.0], translation_error=[1.0], projection_error=[1.0])
+    assert "false_positives_duplicate" not in aggregate({0: unknown}, {0: 100.0}, {})["overall"]
+    with pytest.raises(ValueError, match="one entry per detection"):
+        ClassMatches(0, scores=[0.5], true_positives=[False], false_positive_kinds=["", "background"])
+    with pytest.raises(ValueError, match="one of"):
+        ClassMatches(0, scores=[0.5], true_positives=[False], false_positive_kinds=["ghost"])
 
 
 def test_iou_threshold_is_inclusive_and_below_it_is_a_false_positive():
