@@ -9,7 +9,8 @@ schedule spans the budget (``--steps N`` fixes its length instead, the same on
 every machine); the run stops at the budget in any case.
 
 Written to ``--out``: ``learning.json`` (held-out figures per variant, the
-curve, the exact ``train.py`` command) and ``learning.png`` (the curves).
+curve, the exact ``train.py`` command), ``learning.png`` (the curves) and, where a variant learns
+the size, ``learning_volume_ratio.png`` (the median predicted / true volume at each evaluation).
 
     python benchmark.py learning [--minutes 30] [--steps N] [--variant base ...] [--recipe current|full_circle]
         [--images N] [--image-size PX] [--batch-size N] [--out DIR] [--full]
@@ -357,7 +358,16 @@ def _figures(logs, clock, minutes) -> dict:
             "curve": [point[:2] for point in clock.curve], "curve_minutes": [point[2] for point in clock.curve],
             # The pose errors of the matched detections at each evaluation (None: no match).
             "curve_rotation_error_deg": [_finite(point[3], 3) for point in clock.curve],
-            "curve_translation_error_mm": [_finite(point[4], 3) for point in clock.curve]}
+            "curve_translation_error_mm": [_finite(point[4], 3) for point in clock.curve],
+            # The size figures at each evaluation (None without a predicted scale).
+            "curve_size_error_percent": [_curve_value(point, 5, 3) for point in clock.curve],
+            "curve_volume_ratio_asymmetric_median": [_curve_value(point, 6, 6) for point in clock.curve],
+            "curve_volume_ratio_symmetric_median": [_curve_value(point, 7, 6) for point in clock.curve]}
+
+
+def _curve_value(point, index, digits):
+    """A curve point's figure at ``index`` (rounded), or None where it is undefined or the point has none."""
+    return _finite(point[index], digits) if len(point) > index else None
 
 
 def schedule(variant, train_images, batch_size, total_steps):
@@ -426,6 +436,31 @@ def plot(results: dict, path: pathlib.Path) -> None:
     """The learning curves (held-out ADD(-S) against training steps) as a PNG."""
     plot_learning_curves({name: figures["curve"] for name, figures in results.items()}, path,
                          title=plot_title(results))
+
+
+def volume_ratio_curves(results: dict) -> dict:
+    """{"NAME, asymmetric" / "NAME, symmetric": [[step, median volume ratio], ...]} of the variants whose
+    figures have such a curve; evaluations without a ratio are left out."""
+    curves = {}
+    for name, figures in results.items():
+        steps = [point[0] for point in figures.get("curve", [])]
+        for group in ("asymmetric", "symmetric"):
+            values = figures.get(f"curve_volume_ratio_{group}_median") or []
+            points = [[step, value] for step, value in zip(steps, values) if value is not None]
+            if points:
+                curves[f"{name}, {group}"] = points
+    return curves
+
+
+def plot_volume_ratios(results: dict, path: pathlib.Path):
+    """The median predicted / true volume of the held-out instances against training steps, on a log scale
+    (a collapse spans orders of magnitude), as a PNG; returns its path, or None (nothing written) where no
+    variant of ``results`` learns the size."""
+    curves = volume_ratio_curves(results)
+    if not curves:
+        return None
+    return plot_learning_curves(curves, path, title=plot_title(results),
+                                y_label="median predicted / true volume, held out", y_limits=None, y_log=True)
 
 
 def held_out_images(protocol) -> int:
@@ -520,6 +555,7 @@ def main(argv=None) -> int:
             recipe=args.recipe, protocol=protocol, seed=args.seed, cpus=os.cpu_count())
         write_atomically(report_path, json.dumps(report, indent=2))  # a kill keeps the earlier variants
         plot(report["variants"], out / "learning.png")
+        plot_volume_ratios(report["variants"], out / "learning_volume_ratio.png")
         figures = report["variants"][key]
         print(f"[{key}] held-out ADD(-S) {figures['ADD(-S)']} after {figures['steps']} steps "
               f"({figures['minutes']} min); written {report_path}", flush=True)

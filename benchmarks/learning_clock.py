@@ -11,8 +11,9 @@ import keras
 
 class Clock(keras.callbacks.Callback):
     """Training time (evaluation and the first, tracing step excluded), the budget stop and the curve:
-    per evaluation [step, ADD(-S), training minutes, mean rotation error, mean translation error], the
-    errors as logged (None where an evaluation matched nothing)."""
+    per evaluation [step, ADD(-S), training minutes, mean rotation error, mean translation error, mean size
+    error, median volume ratio of the asymmetric objects, of the symmetric ones], the errors as logged (None
+    where an evaluation matched nothing or the model predicts no size)."""
 
     def __init__(self, budget_s=math.inf, max_steps=None):
         super().__init__()
@@ -34,5 +35,7 @@ class Clock(keras.callbacks.Callback):
     def on_epoch_end(self, epoch, logs=None):
         if logs and "ADD(-S)" in logs:
             self.curve.append([self.steps, float(logs["ADD(-S)"]), round(self.train_s / 60.0, 2),
-                               logs.get("mean_rotation_error"), logs.get("mean_translation_error")])
+                               logs.get("mean_rotation_error"), logs.get("mean_translation_error"),
+                               logs.get("mean_size_error_percent"), logs.get("median_volume_ratio_asymmetric"),
+                               logs.get("median_volume_ratio_symmetric")])
         self.last_logs = dict(logs or {})

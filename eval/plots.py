@@ -175,7 +175,8 @@ def plot_accuracy_curves(result: dict, width=1100, height=480) -> np.ndarray:
 
 
 def plot_learning_curves(curves: dict, path, title="Learning curves", x_label="training steps",
-                         y_label="held-out ADD(-S)", y_limits=(0.0, 1.0), width=700, height=400) -> pathlib.Path:
+                         y_label="held-out ADD(-S)", y_limits=(0.0, 1.0), width=700, height=400,
+                         y_log=False) -> pathlib.Path:
     """Writes a PNG of one line per variant: a metric against training steps.
 
     Args:
@@ -184,6 +185,7 @@ def plot_learning_curves(curves: dict, path, title="Learning curves", x_label="t
         path: the PNG file (written atomically).
         title, x_label, y_label: str. y_limits: (low, high) or None (automatic).
         width, height: int. Pixels of the image.
+        y_log: bool. A logarithmic value axis (values must then be positive).
     Returns:
         pathlib.Path of the file. Raises ValueError for a curve that is not
         a list of [step, value] pairs.
@@ -193,7 +195,11 @@ def plot_learning_curves(curves: dict, path, title="Learning curves", x_label="t
     for name, points in curves.items():
         array = _points(name, points)
         if len(array):
+            if y_log and np.any(array[:, 1] <= 0):
+                raise ValueError(f"curve {name!r} has values <= 0, which a logarithmic axis cannot show.")
             axis.plot(array[:, 0], array[:, 1], marker=".", label=str(name))
+    if y_log:
+        axis.set_yscale("log")
     axis.set_xlabel(x_label)
     axis.set_ylabel(y_label)
     if y_limits is not None:

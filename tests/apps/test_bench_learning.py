@@ -46,6 +46,31 @@ def test_plot_writes_a_real_png_of_the_curves(tmp_path):
     assert len({tuple(pixel) for pixel in image.reshape(-1, 3)[::97]}) > 3  # not a blank canvas
 
 
+class _SizeClock:
+    steps, train_s = 160, 90.0
+    curve = [[80, 0.0, 0.5, 120.0, 150.0, 55.1, 1.13, 0.78], [160, 0.0, 1.0, 125.0, 110.0, 61.7, 4.4e-5, math.nan]]
+
+
+def test_figures_carry_the_size_at_each_evaluation_and_the_volume_plot_draws_them(tmp_path):
+    figures = bench_learning._figures({"ADD(-S)": 0.0}, _SizeClock(), minutes=2.0)
+    assert figures["curve_size_error_percent"] == [55.1, 61.7]
+    assert figures["curve_volume_ratio_asymmetric_median"] == [1.13, 4.4e-5]
+    assert figures["curve_volume_ratio_symmetric_median"] == [0.78, None]  # NaN: no symmetric instance matched
+    # Points of a run without a size (or of a clock before these figures) give None.
+    assert bench_learning._figures({"ADD(-S)": 0.0}, _Clock(), minutes=2.0)["curve_size_error_percent"] == [None] * 3
+    plain = bench_learning._figures({"ADD(-S)": 0.0}, _Clock(), minutes=2.0)
+    results = {"scale_linear": dict(figures, data="occlusion"), "base": plain, "old": {"curve": [[40, 0.0]]}}
+    assert bench_learning.volume_ratio_curves(results) == {
+        "scale_linear, asymmetric": [[80, 1.13], [160, 4.4e-5]], "scale_linear, symmetric": [[80, 0.78]]}
+    path = bench_learning.plot_volume_ratios(results, tmp_path / "learning_volume_ratio.png")
+    image = cv2.imread(str(path))
+    assert image is not None and image.shape == (400, 700, 3)
+    assert len({tuple(pixel) for pixel in image.reshape(-1, 3)[::97]}) > 3
+    # Nothing is written where no variant learns the size.
+    assert bench_learning.plot_volume_ratios({"base": plain}, tmp_path / "none.png") is None
+    assert not (tmp_path / "none.png").exists()
+
+
 def test_the_plot_names_the_data_its_variants_trained_on():
     bunny, scene = {"curve": [], "data": "linemod"}, {"curve": [], "data": "occlusion"}
     assert bench_learning.plot_title({"base": bunny, "old": {"curve": []}}).endswith("the synthetic bunny")

@@ -84,6 +84,24 @@ def test_learning_curves_png_has_a_line_per_variant(tmp_path):
         plot_learning_curves({"bad": [1, 2, 3]}, tmp_path / "bad.png")
 
 
+def _row_of(image, bgr):
+    """The median row of a colour's pixels: a line's, which outnumber those of its legend entry."""
+    rows, _ = np.nonzero(np.all(np.abs(image.astype(int) - bgr) <= 12, axis=2))
+    return float(np.median(rows))
+
+
+def test_a_logarithmic_axis_tells_apart_values_orders_of_magnitude_below_the_largest(tmp_path):
+    # 1e-5 and 1e-4 under a largest value of 1: on a linear axis both lines lie on the floor.
+    curves = {"collapsed": [[1, 1e-5], [2, 1e-5]], "less": [[1, 1e-4], [2, 1e-4]], "true": [[1, 1.0], [2, 1.0]]}
+    log = _read_png(plot_learning_curves(curves, tmp_path / "log.png", y_limits=None, y_log=True), (400, 700, 3))
+    linear = _read_png(plot_learning_curves(curves, tmp_path / "linear.png", y_limits=None), (400, 700, 3))
+    assert _row_of(log, C0_BGR) - _row_of(log, C1_BGR) > 50
+    # On the linear axis the second line covers the first: little of the first shows but its legend entry.
+    assert _pixels_of(linear, C0_BGR) < _pixels_of(log, C0_BGR) / 3
+    with pytest.raises(ValueError, match="curve 'zero' has values <= 0, which a logarithmic axis cannot show"):
+        plot_learning_curves({"zero": [[1, 0.0], [2, 0.5]]}, tmp_path / "zero.png", y_limits=None, y_log=True)
+
+
 def test_bar_chart_of_benchmark_figures(tmp_path):
     values = {"EfficientNetB0": 78.0, "EfficientPose phi 0": 125.0, "ONNX Runtime": 35.0}
     path = plot_bars(values, tmp_path / "latency.png", title="Latency, batch 1", unit="ms",
