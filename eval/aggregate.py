@@ -13,7 +13,7 @@ from typing import Mapping
 
 import numpy as np
 
-from eval.matching import FALSE_POSITIVE_KINDS, average_precision
+from eval.matching import FALSE_POSITIVE_KEYS, FALSE_POSITIVE_KINDS, average_precision
 
 AVERAGES = ("class", "instance")
 
@@ -150,8 +150,8 @@ class ClassMatches:
         """{"false_positives_<kind>": count} of each kind; {} when the kinds are not known."""
         if self.false_positive_kinds.shape != self.scores.shape:
             return {}
-        return {f"false_positives_{kind}": int(np.count_nonzero(self.false_positive_kinds == kind))
-                for kind in FALSE_POSITIVE_KINDS}
+        return {key: int(np.count_nonzero(self.false_positive_kinds == kind))
+                for key, kind in zip(FALSE_POSITIVE_KEYS, FALSE_POSITIVE_KINDS)}
 
     def _volume_ratio_of(self, symmetric: bool) -> np.ndarray:
         if self.volume_ratio.size == 0 or self.symmetric.size == 0:
@@ -252,8 +252,6 @@ def _class_metrics(m: ClassMatches, diameter, symmetric, thr: Thresholds, grid):
 
 
 COUNT_KEYS = ("num_annotations", "num_detections", "num_matched")
-# Counts of the false positives by kind, summed over the classes where the kinds are known.
-FALSE_POSITIVE_KEYS = tuple(f"false_positives_{kind}" for kind in FALSE_POSITIVE_KINDS)
 # Per-class entries that describe the class rather than measure it.
 CLASS_FACTS = ("name", "symmetric", "diameter")
 # Overall metrics that are NaN when no class has annotations.

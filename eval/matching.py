@@ -20,6 +20,8 @@ MATCHING_STRATEGIES = ("original", "unassigned")
 # What a false positive is (``false_positive_kinds``), and the largest IoU with an annotation below
 # which it is background rather than a misplaced box of that object.
 FALSE_POSITIVE_KINDS = ("duplicate", "mislocated", "background")
+# The report key of each kind's count, in the order of the kinds.
+FALSE_POSITIVE_KEYS = tuple(f"false_positives_{kind}" for kind in FALSE_POSITIVE_KINDS)
 BACKGROUND_IOU = 0.1
 
 

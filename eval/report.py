@@ -9,7 +9,7 @@ from typing import Mapping
 import numpy as np
 
 from epose.core.files import write_atomically
-from eval.matching import FALSE_POSITIVE_KINDS
+from eval.matching import FALSE_POSITIVE_KEYS, FALSE_POSITIVE_KINDS
 
 # Columns of the summary table; the error statistics follow on a line of their own.
 TABLE_KEYS = ("ADD", "ADD-S", "ADD(-S)", "5cm_5deg", "2D_projection", "mAP", "AUC_ADD-S", "AUC_ADD(-S)")
@@ -31,8 +31,8 @@ def format_summary(result: dict) -> str:
         f"{overall.get('std_translation_error', math.nan):.3f} (data units), rotation error "
         f"{overall.get('mean_rotation_error', math.nan):.3f} +- {overall.get('std_rotation_error', math.nan):.3f} deg"
     )
-    if all(f"false_positives_{kind}" in overall for kind in FALSE_POSITIVE_KINDS):
-        counts = ", ".join(f"{overall[f'false_positives_{kind}']} {kind}" for kind in FALSE_POSITIVE_KINDS)
+    if all(key in overall for key in FALSE_POSITIVE_KEYS):
+        counts = ", ".join(f"{overall[key]} {kind}" for key, kind in zip(FALSE_POSITIVE_KEYS, FALSE_POSITIVE_KINDS))
         rows.append(f"false positives: {counts} (detections that matched no annotation)")
     unreadable = (result.get("settings") or {}).get("unreadable_images") or {}
     if unreadable:
