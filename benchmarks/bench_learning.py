@@ -360,14 +360,9 @@ def _figures(logs, clock, minutes) -> dict:
             "curve_rotation_error_deg": [_finite(point[3], 3) for point in clock.curve],
             "curve_translation_error_mm": [_finite(point[4], 3) for point in clock.curve],
             # The size figures at each evaluation (None without a predicted scale).
-            "curve_size_error_percent": [_curve_value(point, 5, 3) for point in clock.curve],
-            "curve_volume_ratio_asymmetric_median": [_curve_value(point, 6, 6) for point in clock.curve],
-            "curve_volume_ratio_symmetric_median": [_curve_value(point, 7, 6) for point in clock.curve]}
-
-
-def _curve_value(point, index, digits):
-    """A curve point's figure at ``index`` (rounded), or None where it is undefined or the point has none."""
-    return _finite(point[index], digits) if len(point) > index else None
+            "curve_size_error_percent": [_finite(point[5], 3) for point in clock.curve],
+            "curve_volume_ratio_asymmetric_median": [_finite(point[6], 6) for point in clock.curve],
+            "curve_volume_ratio_symmetric_median": [_finite(point[7], 6) for point in clock.curve]}
 
 
 def schedule(variant, train_images, batch_size, total_steps):

@@ -188,7 +188,7 @@ def plot_learning_curves(curves: dict, path, title="Learning curves", x_label="t
         y_log: bool. A logarithmic value axis (values must then be positive).
     Returns:
         pathlib.Path of the file. Raises ValueError for a curve that is not
-        a list of [step, value] pairs.
+        a list of [step, value] pairs, or with ``y_log`` has a value <= 0.
     """
     figure = _figure(width, height)
     axis = figure.subplots()

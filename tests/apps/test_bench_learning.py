@@ -11,7 +11,9 @@ from benchmarks import bench_learning
 
 class _Clock:
     steps, train_s = 120, 90.0
-    curve = [[40, 0.0, 0.5, None, math.nan], [80, 0.05, 1.0, 90.0, 100.0], [120, 0.125, 1.5, 30.51234, 20.25]]
+    # A model without a size: the Clock logs None for its size figures.
+    curve = [[40, 0.0, 0.5, None, math.nan, None, None, None], [80, 0.05, 1.0, 90.0, 100.0, None, None, None],
+             [120, 0.125, 1.5, 30.51234, 20.25, None, None, None]]
 
 
 def test_figures_take_the_last_evaluation_and_drop_undefined_values():
@@ -56,7 +58,7 @@ def test_figures_carry_the_size_at_each_evaluation_and_the_volume_plot_draws_the
     assert figures["curve_size_error_percent"] == [55.1, 61.7]
     assert figures["curve_volume_ratio_asymmetric_median"] == [1.13, 4.4e-5]
     assert figures["curve_volume_ratio_symmetric_median"] == [0.78, None]  # NaN: no symmetric instance matched
-    # Points of a run without a size (or of a clock before these figures) give None.
+    # Points of a run without a size give None.
     assert bench_learning._figures({"ADD(-S)": 0.0}, _Clock(), minutes=2.0)["curve_size_error_percent"] == [None] * 3
     plain = bench_learning._figures({"ADD(-S)": 0.0}, _Clock(), minutes=2.0)
     results = {"scale_linear": dict(figures, data="occlusion"), "base": plain, "old": {"curve": [[40, 0.0]]}}
