@@ -143,6 +143,11 @@ VARIANTS = {
                           "and evaluated at 512 px"),
     "no_6dof": dict(flags=["--loss-points", "mesh", "--no-6dof-augmentation"], paper=None,
                     what="the recipe without 6DoF augmentation"),
+    # The recipe underfits its training images nearly as much as the held-out ones (the depth and the
+    # rotation, docs/RESULTS.md), so the augmentation's widening of the data may cost more fit than it
+    # buys generalisation: its zoom of 0.7-1.3 stretches the depths to read from 400-1200 mm to 310-1710 mm.
+    "cube_no_6dof": dict(flags=["--no-6dof-augmentation"], paper=None,
+                         what="the recipe without the 6DoF augmentation (no zoom, no in-plane turn), cube corners"),
     "cube": dict(flags=["--loss-points", "cube"], paper=0.91,
                  what="the recipe, the 8 cube corners in the loss (ePose; the same run as base, under "
                       "the paper's name)"),
