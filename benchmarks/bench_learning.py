@@ -148,6 +148,10 @@ VARIANTS = {
     # buys generalisation: its zoom of 0.7-1.3 stretches the depths to read from 400-1200 mm to 310-1710 mm.
     "cube_no_6dof": dict(flags=["--no-6dof-augmentation"], paper=None,
                          what="the recipe without the 6DoF augmentation (no zoom, no in-plane turn), cube corners"),
+    # The same reading of the underfit: the backbone's stochastic depth (the original's 0.2, for ImageNet
+    # training over hundreds of epochs) drops residual branches in every step of a run this short.
+    "drop_connect_0": dict(flags=["--drop-connect-rate", "0"], paper=None,
+                           what="the recipe without the backbone's stochastic depth (--drop-connect-rate 0)"),
     "cube": dict(flags=["--loss-points", "cube"], paper=0.91,
                  what="the recipe, the 8 cube corners in the loss (ePose; the same run as base, under "
                       "the paper's name)"),

@@ -153,6 +153,8 @@ class ModelConfig:
                              f"got {self.depth_reference!r}.")
         if not 0.0 <= self.score_threshold <= 1.0:
             raise ValueError(f"score_threshold must be in [0, 1], got {self.score_threshold!r}.")
+        if not 0.0 <= self.drop_connect_rate < 1.0:
+            raise ValueError(f"drop_connect_rate must be a probability in [0, 1), got {self.drop_connect_rate!r}.")
         if not isinstance(self.max_detections, int) or self.max_detections < 1:
             raise ValueError(f"max_detections must be an integer >= 1, got {self.max_detections!r}.")
         if not 0.0 < self.nms_threshold <= 1.0:

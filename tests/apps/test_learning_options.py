@@ -283,6 +283,38 @@ def test_pose_weighting_option_reaches_the_compiled_transformation_loss(tmp_path
         cli.parse_args(["--pose-weighting", "object", "linemod", str(tmp_path)])
 
 
+def test_drop_connect_rate_option_sets_the_backbones_stochastic_depth(tmp_path, capsys):
+    import keras
+
+    from epose.apps.training.network import create_model
+    from epose.apps.training.run import create_generators
+    from tests._linemod_fixture import make_linemod
+
+    make_linemod(str(tmp_path), object_ids=(1,), num_images=4, seed=0)
+    assert cli.parse_args(["linemod", str(tmp_path)]).drop_connect_rate == pytest.approx(0.2)  # the original's
+
+    def drop_rates(rate):
+        args = cli.parse_args(["--phi", "0", "--image-size", "128", "--drop-connect-rate", str(rate), "linemod",
+                               str(tmp_path), "--object-id", "1"])
+        model = create_model(args, create_generators(args)["train"])
+        assert model.config.drop_connect_rate == pytest.approx(rate)
+        return [layer.rate for layer in model.training._flatten_layers() if isinstance(layer, keras.layers.Dropout)]
+
+    original, half = drop_rates(0.2), drop_rates(0.1)
+    # B0's nine blocks with an identity shortcut, each dropped in proportion to its depth in the backbone.
+    assert len(original) == 9 and max(original) < 0.2
+    assert half == pytest.approx([rate / 2 for rate in original])
+    assert drop_rates(0.0) == []
+    for bad in ("1", "-0.1"):
+        with pytest.raises(SystemExit) as stop:
+            cli.parse_args(["--drop-connect-rate", bad, "linemod", str(tmp_path)])
+        assert stop.value.code == 2 and "--drop-connect-rate must be a probability in [0, 1)" in capsys.readouterr().err
+    from epose.core.config import ModelConfig
+
+    with pytest.raises(ValueError, match="drop_connect_rate must be a probability in"):
+        ModelConfig(drop_connect_rate=1.0)
+
+
 class _Recorder:
     """Weights of a Keras model at each batch's and each epoch's end (a callback built on demand)."""
 

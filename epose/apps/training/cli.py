@@ -23,7 +23,7 @@ from epose.apps.training.resume import resumed_arguments
 from epose.core.cli import InputError, check_output_folder, positive_float, positive_int, reading, share_options
 from epose.core.cli import parse_args as parse_shared_options
 from epose.core.config import (DEFAULT_LOSS_WEIGHTS, DEPTH_FORMS, IMAGENET_NOTOP_SHA256, ORIGINAL_LEARNING_RATE,
-                               POSE_LOSSES, POSE_WEIGHTINGS, ROTATION_PARAMETERS, SCALE_LOSSES)
+                               POSE_LOSSES, POSE_WEIGHTINGS, ROTATION_PARAMETERS, SCALE_LOSSES, ModelConfig)
 from epose.core.outputs import INFERENCE_SCORE_THRESHOLD
 from epose.core.preprocessing import input_size_for_phi
 from generators.crop import check_train_crop
@@ -188,6 +188,10 @@ def _run_options(parser):
                         help="evaluate, checkpoint and keep an exponential moving average of the trained weights, "
                              "updated every step with this momentum (e.g. 0.998: about the last 500 steps); "
                              "training itself goes on from the trained weights (default 0: off, the original's)")
+    parser.add_argument("--drop-connect-rate", type=float, default=ModelConfig.drop_connect_rate, metavar="RATE",
+                        help="stochastic depth of the backbone: the last block's residual branch is dropped with this "
+                             "probability in a training step, the earlier blocks' with less (default "
+                             f"{ModelConfig.drop_connect_rate:g}, the original's; 0: off)")
     parser.add_argument("--run-eagerly", action="store_true", help="no tf.function (debugging; slow per step)")
     parser.add_argument("--log-every", type=positive_int, default=None, metavar="N",
                         help="steps between progress lines when the output is not a terminal (a log file, a "
@@ -251,6 +255,8 @@ def validate_args(args) -> None:
         except ValueError as error:
             raise BadInput(f"--train-crop {args.train_crop} (the input is {size} px, --image-size or the phi's): "
                            f"{error} Give a larger --image-size or drop --train-crop.") from error
+    if not 0.0 <= args.drop_connect_rate < 1.0:
+        raise BadInput(f"--drop-connect-rate must be a probability in [0, 1) (0: off), got {args.drop_connect_rate:g}")
     if not 0.0 <= args.ema < 1.0:
         raise BadInput(f"--ema must be a momentum in [0, 1) (0: off), got {args.ema:g}; e.g. --ema 0.998")
     if args.warmup_steps < 0:

@@ -27,6 +27,7 @@ def create_model(args, generator, input_size=None):
         translation_scale_norm=float(generator.translation_scale_norm),
         num_rotation_parameters=ROTATION_PARAMETERS[args.rotation],
         depth_form=args.depth, depth_reference=depth_reference(generator),
+        drop_connect_rate=args.drop_connect_rate,
     )
 
 
