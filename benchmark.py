@@ -11,6 +11,7 @@
     python benchmark.py gradients    # each loss term's gradient on the layers the heads share
     python benchmark.py probe        # the rotation a linear readout finds in those layers
     python benchmark.py headfit      # the rotation a fresh head learns from those layers, frozen
+    python benchmark.py recalibration  # a trained model's held-out figures over re-estimated BatchNorm statistics
 
 Each benchmark has its own options: ``python benchmark.py NAME -h``. Exit codes as every
 script's (``epose.core.cli``): 0, 2 for bad input, 130 on Ctrl-C.
@@ -34,6 +35,7 @@ BENCHMARKS = {
     "gradients": "benchmarks.bench_gradients",
     "probe": "benchmarks.bench_probe",
     "headfit": "benchmarks.bench_headfit",
+    "recalibration": "benchmarks.bench_recalibration",
 }
 
 
