@@ -9,7 +9,8 @@ number (9 at the training callback's 0.8). For a train.py run (``--weights
 RUN``), each setting (batches, momentum) re-estimates the statistics from the
 batches of ``--repeats`` passes over the training data (other images and
 augmentations each time, as at each epoch of a run) and evaluates the held-out
-images after each: the spread of ADD(-S), ADD-S, mAP and the translation and
+images after each, as the training's evaluation does (every detection down to a
+score of 0.05): the spread of ADD(-S), ADD-S, mAP and the translation and
 rotation errors over the repeats is the part of an evaluation's noise that the
 statistics bring, with the weights fixed.
 
@@ -110,7 +111,9 @@ def run(argv=None) -> dict:
         rows = []
         for data_pass in range(args.repeats):
             recalibration.on_epoch_end(data_pass)
-            overall = evaluate(model.prediction, generators["validation"])["overall"]
+            # The model itself, not its prediction graph (whose own filter keeps scores above 0.5 only): every
+            # detection down to the evaluation's threshold, as in the training's evaluations.
+            overall = evaluate(model, generators["validation"])["overall"]
             rows.append({figure: float(overall[figure]) for figure in FIGURES})
             print(f"{batches} batches, momentum {momentum:g}, pass {data_pass}: "
                   + ", ".join(f"{figure} {rows[-1][figure]:.3f}" for figure in FIGURES), flush=True)
