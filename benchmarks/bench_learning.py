@@ -143,13 +143,13 @@ VARIANTS = {
                           "and evaluated at 512 px"),
     "no_6dof": dict(flags=["--loss-points", "mesh", "--no-6dof-augmentation"], paper=None,
                     what="the recipe without 6DoF augmentation"),
-    # The recipe underfits its training images nearly as much as the held-out ones (the depth and the
-    # rotation, docs/RESULTS.md), so the augmentation's widening of the data may cost more fit than it
-    # buys generalisation: its zoom of 0.7-1.3 stretches the depths to read from 400-1200 mm to 310-1710 mm.
+    # The recipe's errors on its training images are nearly its held-out ones (docs/RESULTS.md): does the
+    # augmentation's widening of the data (its zoom of 0.7-1.3 stretches the depths to read from 400-1200 mm
+    # to 310-1710 mm) cost more fit than it buys generalisation?
     "cube_no_6dof": dict(flags=["--no-6dof-augmentation"], paper=None,
                          what="the recipe without the 6DoF augmentation (no zoom, no in-plane turn), cube corners"),
-    # The same reading of the underfit: the backbone's stochastic depth (the original's 0.2, for ImageNet
-    # training over hundreds of epochs) drops residual branches in every step of a run this short.
+    # The same question of the backbone's stochastic depth (the original's 0.2, set for ImageNet training over
+    # hundreds of epochs), which drops residual branches in every step of a run this short.
     "drop_connect_0": dict(flags=["--drop-connect-rate", "0"], paper=None,
                            what="the recipe without the backbone's stochastic depth (--drop-connect-rate 0)"),
     "cube": dict(flags=["--loss-points", "cube"], paper=0.91,
