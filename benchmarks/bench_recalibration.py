@@ -85,7 +85,7 @@ def run(argv=None) -> dict:
     from epose.core.cli import check_output_file
 
     args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
-    settings = settings_of(args.setting or [(str(b), str(m)) for b, m in DEFAULT_SETTINGS])
+    settings = settings_of(args.setting) if args.setting else list(DEFAULT_SETTINGS)
     if args.repeats < 1:
         raise BadInput(f"--repeats must be >= 1, got {args.repeats}")
     if args.at == "init":
